@@ -1,0 +1,193 @@
+"""Velocity-commanded, acceleration-limited steering units (paper §II-D, Fig. 7).
+
+Each unit's profile generator ramps its speed at ``A_max`` toward the commanded speed
+(clipped to ``±Omega_max``) and then holds it. The ramp is integrated exactly within a
+period. The steering angle stops at the mechanical range limits. Faults act on the
+mechanism, not on the profile generator: a blocked unit does not move, a slow unit
+moves at a fraction of its profile speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import SteeringLimits
+
+
+@dataclass(frozen=True)
+class ActuatorState:
+    """State of all steering units.
+
+    Attributes
+    ----------
+    angle : (N,) ndarray
+        Actual steering angles, rad, body frame.
+    rate : (N,) ndarray
+        Actual steering rates, rad/s.
+    profile_rate : (N,) ndarray
+        Speed of each unit's ramp profile generator, rad/s. Equal to ``rate`` for a
+        healthy unit.
+    """
+
+    angle: np.ndarray
+    rate: np.ndarray
+    profile_rate: np.ndarray
+
+
+def ramp_profile(
+    rate: np.ndarray, target: np.ndarray, accel: float, T: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Speed at the end of a period and distance covered, ramping at ``accel``.
+
+    Parameters
+    ----------
+    rate : (N,) ndarray
+        Speed at the start of the period, rad/s.
+    target : (N,) ndarray
+        Speed the ramp heads for, rad/s.
+    accel : float
+        Ramp acceleration magnitude, rad/s^2.
+    T : float
+        Period, s.
+
+    Returns
+    -------
+    end_rate : (N,) ndarray
+        rad/s.
+    distance : (N,) ndarray
+        Angle covered, rad.
+    """
+    diff = target - rate
+    t_ramp = np.minimum(np.abs(diff) / accel, T)
+    signed = np.sign(diff) * accel
+    end_rate = rate + signed * t_ramp
+    distance = rate * t_ramp + 0.5 * signed * t_ramp**2 + end_rate * (T - t_ramp)
+    return end_rate, distance
+
+
+def step_actuators(
+    state: ActuatorState,
+    command: np.ndarray,
+    limits: SteeringLimits,
+    T: float,
+    mobility: np.ndarray | None = None,
+) -> ActuatorState:
+    """Advance every steering unit by one period under a speed command.
+
+    Parameters
+    ----------
+    state : ActuatorState
+    command : (N,) ndarray
+        Commanded speeds ``omega_c``, rad/s. Clipped to ``±Omega_max`` by the unit.
+    limits : SteeringLimits
+    T : float
+        Period, s.
+    mobility : (N,) ndarray, optional
+        Fraction of the profile speed the mechanism achieves: 1 healthy, 0 blocked,
+        ``rate_scale`` for a slow unit.
+
+    Returns
+    -------
+    ActuatorState
+    """
+    target = np.clip(np.nan_to_num(command), -limits.max_rate, limits.max_rate)
+    profile_rate, distance = ramp_profile(state.profile_rate, target, limits.max_accel, T)
+    m = np.ones_like(profile_rate) if mobility is None else mobility
+    angle = state.angle + m * distance
+    rate = m * profile_rate
+    below = angle < limits.min_angle
+    above = angle > limits.max_angle
+    stopped = below | above
+    angle = np.clip(angle, limits.min_angle, limits.max_angle)
+    rate = np.where(stopped, 0.0, rate)
+    profile_rate = np.where(stopped, 0.0, profile_rate)
+    return ActuatorState(angle=angle, rate=rate, profile_rate=profile_rate)
+
+
+def ramp_command(
+    delta_s: np.ndarray, omega_n: np.ndarray, limits: SteeringLimits, T: float
+) -> np.ndarray:
+    """Speed command that covers ``delta_s`` in one period under the ramp (eq. 9).
+
+    Either sign, as worked out in MATH.md §6::
+
+        sigma   = sign(Δs - ω_n T)   (+1 when zero)
+        rad     = T² - 2 (Δs - ω_n T) / (sigma A_max)
+        ω_c     = ω_n + sigma A_max (T - sqrt(rad))   if rad >= 0
+                = ω_n + sigma A_max T                 otherwise
+
+    then clipped to ``±Omega_max``.
+
+    Parameters
+    ----------
+    delta_s : (N,) ndarray
+        Angle to cover in the next period, rad.
+    omega_n : (N,) ndarray
+        Current speed of each unit, rad/s.
+    limits : SteeringLimits
+    T : float
+        Period, s.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Commanded speeds, rad/s.
+    """
+    excess = delta_s - omega_n * T
+    sigma = np.where(excess >= 0.0, 1.0, -1.0)
+    A = sigma * limits.max_accel
+    rad = T * T - 2.0 * excess / A
+    omega_c = np.where(
+        rad >= 0.0, omega_n + A * (T - np.sqrt(np.maximum(rad, 0.0))), omega_n + A * T
+    )
+    return np.clip(omega_c, -limits.max_rate, limits.max_rate)
+
+
+def ramp_reachable(
+    delta_s: np.ndarray, omega_n: np.ndarray, limits: SteeringLimits, T: float
+) -> np.ndarray:
+    """Whether eq. 9 can cover ``delta_s`` exactly in one period, (N,) bool."""
+    excess = delta_s - omega_n * T
+    return np.abs(excess) <= 0.5 * limits.max_accel * T * T * (1.0 + 1e-9)
+
+
+def rest_to_rest_time(delta_s: np.ndarray, limits: SteeringLimits) -> float:
+    """Lower bound on the time of any transition (MATH.md §11).
+
+    A wheel moving ``|Δs|`` from rest to rest needs ``2 sqrt(|Δs| / A)`` if
+    ``|Δs| <= Ω² / A``, else ``|Δs| / Ω + Ω / A``. The largest over the wheels bounds
+    every method.
+
+    Parameters
+    ----------
+    delta_s : (N,) ndarray
+        Angle each wheel has to turn, rad.
+    limits : SteeringLimits
+
+    Returns
+    -------
+    float
+        s.
+    """
+    d = np.abs(np.asarray(delta_s, dtype=float))
+    if d.size == 0:
+        return 0.0
+    Om, A = limits.max_rate, limits.max_accel
+    t = np.where(d <= Om * Om / A, 2.0 * np.sqrt(d / A), d / Om + Om / A)
+    return float(np.max(t))
+
+
+def command_infeasible(
+    command: np.ndarray, profile_rate: np.ndarray, limits: SteeringLimits, T: float
+) -> np.ndarray:
+    """Which commands the unit cannot follow within one period, (N,) bool.
+
+    Infeasible means ``|ω_c| > Omega_max`` or ``|ω_c - ω_n| > A_max T`` (a tiny
+    relative tolerance absorbs rounding).
+    """
+    tol = 1e-9
+    too_fast = np.abs(command) > limits.max_rate * (1.0 + tol)
+    too_sharp = np.abs(command - profile_rate) > limits.max_accel * T * (1.0 + tol) + 1e-15
+    return too_fast | too_sharp

@@ -1,0 +1,450 @@
+"""Steering controllers: the paper's synchronized method (SM) and naive method (NM).
+
+Every controller implements ``Controller``: the simulation tells it the rover, the
+mode and the initial angles, then each period it hands over the measurement and the
+current target and gets a ``Command`` back. Nothing here does I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from . import kinematics as kin
+from .actuators import ramp_command
+from .estimation import DriveObserver
+from .model import POINT_TURN, Rover
+
+SATURATION_POLYGON = "polygon"
+SATURATION_PAPER = "paper"
+SATURATIONS = (SATURATION_POLYGON, SATURATION_PAPER)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller sees at the start of a period.
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    angle : (N,) ndarray
+        Measured steering angles, rad; NaN where no measurement arrived.
+    rate : (N,) ndarray
+        Measured steering rates, rad/s; NaN where missing.
+    """
+
+    t: float
+    angle: np.ndarray
+    rate: np.ndarray
+
+
+@dataclass(frozen=True)
+class Target:
+    """The current target: homogeneous ICR ``n`` (3,) and the event's drive speed."""
+
+    n: np.ndarray
+    speed: float
+    t: float
+
+
+@dataclass(frozen=True)
+class ChartState:
+    """An ICR state in a chart: ``q`` (2,) and ``qdot`` (2,), chart units and per s."""
+
+    chart: str
+    q: np.ndarray
+    qdot: np.ndarray
+
+    @property
+    def n(self) -> np.ndarray:
+        return kin.canonical_n(kin.n_from_q(self.q, self.chart))
+
+
+@dataclass(frozen=True)
+class Command:
+    """A controller's output for one period.
+
+    Attributes
+    ----------
+    rate : (N,) ndarray
+        Commanded steering speeds ``omega_c``, rad/s, as the controller asks for them
+        (the actuator may clip them).
+    angle : (N,) ndarray
+        Planned steering angles at the end of the period, rad; NaN where none.
+    icr : (3,) ndarray
+        The ICR the drive speeds are synchronized to (MATH.md §8).
+    plan : ChartState or None
+        The planned ICR state at the end of the period (SM only).
+    infeasible : bool
+        True when no ICR acceleration met every limit and the least-violating one
+        was taken (MATH.md §4).
+    """
+
+    rate: np.ndarray
+    angle: np.ndarray
+    icr: np.ndarray
+    plan: ChartState | None = None
+    infeasible: bool = False
+    extras: dict = field(default_factory=dict)
+
+
+class Controller(Protocol):
+    """The interface every steering controller implements."""
+
+    name: str
+
+    def reset(self, initial_angles: np.ndarray, target: Target) -> None:
+        """Start from rest at ``initial_angles`` (N,) rad, aligned to ``target``."""
+
+    def set_target(self, target: Target) -> None:
+        """A new event arrived: steer toward ``target`` from the current state."""
+
+    def step(self, measurement: Measurement) -> Command:
+        """Compute this period's command."""
+
+
+# ---------------------------------------------------------------------------
+# Feasible ICR accelerations (MATH.md §4)
+# ---------------------------------------------------------------------------
+
+
+def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: float):
+    """Largest ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max`` for all i.
+
+    The corrected eq. 5-6 (MATH.md §4): the bound is the minimum over the wheels.
+
+    Parameters
+    ----------
+    J : (N, 2) ndarray
+        Jacobian, rad per chart unit.
+    g : (N,) ndarray
+        Second-order term, rad/s^2.
+    direction : (2,) ndarray
+        Unit direction ``d`` of the ICR acceleration in the chart.
+    A_max : float
+        rad/s^2.
+
+    Returns
+    -------
+    alpha_max : float
+        Chart units per s^2; negative when no acceleration along ``d`` is feasible.
+    """
+    c = J @ direction
+    bound = math.inf
+    tiny = 1e-12
+    for ci, gi in zip(c, g, strict=True):
+        if ci > tiny:
+            bound = min(bound, (A_max - gi) / ci)
+        elif ci < -tiny:
+            bound = min(bound, (A_max + gi) / (-ci))
+        elif abs(gi) > A_max:
+            return -1.0
+    return bound
+
+
+def project_to_polygon(
+    a_des: np.ndarray, G: np.ndarray, h: np.ndarray
+) -> tuple[np.ndarray, bool]:
+    """Point of ``{a : G a <= h}`` nearest (Euclidean) to ``a_des``, in 2-D.
+
+    The optimum of a 2-D convex projection lies at ``a_des`` itself, at its
+    projection onto one constraint line, or at a vertex, so all candidates are
+    enumerated. An empty polygon returns the point that minimises the largest
+    violation (a 3-variable LP) and ``False``.
+
+    Parameters
+    ----------
+    a_des : (2,) ndarray
+    G : (M, 2) ndarray
+    h : (M,) ndarray
+
+    Returns
+    -------
+    a : (2,) ndarray
+    feasible : bool
+    """
+    norms = np.linalg.norm(G, axis=1)
+    keep = norms > 1e-12
+    if not np.all(h[~keep] >= -1e-12):
+        return _least_violation(G[keep], h[keep], norms[keep]), False
+    G = G[keep] / norms[keep, None]
+    h = h[keep] / norms[keep]
+    tol = 1e-10 * max(1.0, float(np.max(np.abs(h))) if h.size else 1.0)
+    if h.size == 0 or np.all(G @ a_des <= h + tol):
+        return a_des.copy(), True
+    # Projections onto each line.
+    cand = [a_des[None, :] - (G @ a_des - h)[:, None] * G]
+    # Vertices of every pair of lines.
+    i, j = np.triu_indices(G.shape[0], k=1)
+    det = G[i, 0] * G[j, 1] - G[i, 1] * G[j, 0]
+    ok = np.abs(det) > 1e-12
+    i, j, det = i[ok], j[ok], det[ok]
+    vx = (h[i] * G[j, 1] - h[j] * G[i, 1]) / det
+    vy = (G[i, 0] * h[j] - G[j, 0] * h[i]) / det
+    cand.append(np.column_stack([vx, vy]))
+    cand = np.vstack(cand)
+    feasible = np.all(cand @ G.T <= h[None, :] + tol, axis=1)
+    if not np.any(feasible):
+        return _least_violation(G, h, np.ones(G.shape[0])), False
+    cand = cand[feasible]
+    best = int(np.argmin(np.sum((cand - a_des) ** 2, axis=1)))
+    return cand[best], True
+
+
+def _least_violation(G: np.ndarray, h: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``argmin_a max_k (G_k a - h_k)``, bounded, via a small LP."""
+    from scipy.optimize import linprog  # rare path: keep scipy out of the hot import
+
+    M = G.shape[0]
+    c = np.array([0.0, 0.0, 1.0])
+    A_ub = np.column_stack([G, -np.ones(M)])
+    res = linprog(c, A_ub=A_ub, b_ub=h, bounds=[(None, None), (None, None), (0, None)])
+    if res.status != 0:
+        return np.zeros(2)
+    return res.x[:2]
+
+
+# ---------------------------------------------------------------------------
+# The synchronized method (paper §II)
+# ---------------------------------------------------------------------------
+
+
+def potential_field(
+    q: np.ndarray, target_q: np.ndarray, epsilon: float, reference_distance: float
+) -> np.ndarray:
+    """Artificial force ``f_p = f_a + f_r`` on the ICR in point-turn mode (eq. 7).
+
+    ``f_a = p̂ - p`` attracts to the target; ``f_r = (0, -epsilon y)`` pushes toward
+    the lateral centre and is reduced linearly with the distance to the target
+    (paper §II-B), reaching full strength at ``reference_distance``.
+
+    Parameters
+    ----------
+    q : (..., 2) ndarray
+        ICR positions ``(x, y)``, m, body frame.
+    target_q : (2,) ndarray
+        Target ICR, m.
+    epsilon : float
+        Repulsion strength, 1/m... dimensionless gain on the lateral offset.
+    reference_distance : float
+        Distance at which the repulsion is not reduced, m (the transition's start).
+
+    Returns
+    -------
+    ndarray, same shape as ``q``
+        Force in m (it multiplies ``K_v`` to give a velocity).
+    """
+    q = np.asarray(q, dtype=float)
+    f = np.asarray(target_q, dtype=float) - q
+    d = np.linalg.norm(f, axis=-1)
+    scale = np.minimum(1.0, d / max(reference_distance, 1e-9))
+    fr = np.zeros_like(q)
+    fr[..., 1] = -epsilon * q[..., 1] * scale
+    return f + fr
+
+
+@dataclass(frozen=True)
+class SMOptions:
+    """Options of the synchronized method.
+
+    Attributes
+    ----------
+    saturation : str
+        ``"polygon"`` (default): project the desired ICR acceleration onto the
+        polygon of accelerations that meet both the acceleration limit and the
+        next-step speed limit (MATH.md §4). ``"paper"``: the paper's rule, the
+        largest acceleration along the field direction (eq. 5-6), then scale the
+        velocity after integrating (§II-A).
+    margin : float
+        Fraction of both limits held in reserve (MATH.md §4 suggests 10%).
+    """
+
+    saturation: str = SATURATION_POLYGON
+    margin: float = 0.1
+
+
+class SynchronizedController:
+    """The paper's synchronized method (SM): §II-A to §II-D.
+
+    Each period: potential field (eq. 7, point-turn only) → nested P-controller
+    (eq. 8) → saturation to the feasible ICR accelerations (eq. 4-6, MATH.md §4) →
+    bilinear integration → planned angles (eq. 1-2) → ramp commands (eq. 9).
+
+    The ICR state fed back is the controller's own plan until an estimator is
+    attached; the drives' current angles come from a ``DriveObserver``.
+    """
+
+    name = "sm"
+
+    def __init__(self, rover: Rover, mode: str, options: SMOptions | None = None) -> None:
+        self.rover = rover
+        self.mode = mode
+        self.options = options or SMOptions()
+        if self.options.saturation not in SATURATIONS:
+            raise ValueError(f"unknown saturation {self.options.saturation!r}")
+        self.chart = kin.chart_for_mode(mode)
+        self.positions = rover.positions
+        self.limits = rover.steering
+        self.gains = rover.controller
+        self.T = rover.controller.T
+        self.active = np.ones(rover.n_wheels, dtype=bool)
+        self.state: ChartState | None = None
+        self.target: Target | None = None
+        self.target_q: np.ndarray | None = None
+        self.reference_distance = 1.0
+        self.observer: DriveObserver | None = None
+
+    # -- interface ---------------------------------------------------------
+    def reset(self, initial_angles: np.ndarray, target: Target) -> None:
+        q = kin.q_from_n(target.n, self.chart)
+        self.state = ChartState(self.chart, q, np.zeros(2))
+        R = self.rover.sensors.angle_noise ** 2
+        self.observer = DriveObserver(initial_angles, self.limits, self.T, R)
+        self.set_target(target)
+
+    def set_target(self, target: Target) -> None:
+        self.target = target
+        self.target_q = kin.q_from_n(target.n, self.chart, near=self.state.q)
+        self.reference_distance = float(np.linalg.norm(self.target_q - self.state.q))
+
+    def step(self, measurement: Measurement) -> Command:
+        angle_now = self.observer.update(measurement.angle)
+        state = self.state
+        a, infeasible = self._acceleration(state)
+        qdot_next = state.qdot + self.T * a
+        if self.options.saturation == SATURATION_PAPER:
+            qdot_next = self._scale_velocity(state.q, qdot_next)
+        q_next = state.q + 0.5 * self.T * (state.qdot + qdot_next)
+        plan = ChartState(self.chart, q_next, qdot_next)
+        planned = kin.steering_angles(self.positions, q_next, self.chart)
+        rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
+        rate = np.where(self.active, rate, 0.0)
+        self.observer.predict(rate)
+        self.state = plan
+        return Command(
+            rate=rate,
+            angle=np.where(self.active, planned, np.nan),
+            icr=plan.n,
+            plan=plan,
+            infeasible=infeasible,
+        )
+
+    # -- internals ---------------------------------------------------------
+    def _acceleration(self, state: ChartState) -> tuple[np.ndarray, bool]:
+        g_kv, g_ka = self.gains.kv, self.gains.ka
+        if self.mode == POINT_TURN:
+            force = potential_field(
+                state.q, self.target_q, self.gains.repulsion, self.reference_distance
+            )
+        else:
+            force = self.target_q - state.q
+        P = self.positions[self.active]
+        J, g = kin.jacobian_and_second_order(P, state.q, state.qdot, self.chart)
+        A = (1.0 - self.options.margin) * self.limits.max_accel
+        Om = (1.0 - self.options.margin) * self.limits.max_rate
+        v_des = g_kv * force
+        if self.options.saturation == SATURATION_PAPER:
+            a_des = g_ka * (v_des - state.qdot)
+            norm = float(np.linalg.norm(a_des))
+            if norm < 1e-15:
+                return np.zeros(2), False
+            d = a_des / norm
+            alpha = max_accel_along(J, g, d, A)
+            if alpha >= 0.0:
+                return d * min(norm, alpha), False
+            G = np.vstack([J, -J])
+            h = np.concatenate([A - g, A + g])
+            return project_to_polygon(np.zeros(2), G, h)[0], True
+        # The speed limit binds at the *next* ICR position: J changes along the path,
+        # and evaluating it here lets the wheel rates outrun Omega_max (MATH.md §4).
+        q_ahead = state.q + self.T * state.qdot
+        J1 = kin.jacobian(P, q_ahead, self.chart)
+        J1v = J1 @ state.qdot
+        # Ask only for an ICR speed the wheels can reach, keeping the field's
+        # direction; otherwise the projection trades direction for speed and the ICR
+        # leaves the field's path toward a frontier.
+        peak = float(np.max(np.abs(J1 @ v_des)))
+        if peak > Om:
+            v_des = v_des * (Om / peak)
+        a_des = g_ka * (v_des - state.qdot)
+        G = np.vstack([J, -J, self.T * J1, -self.T * J1])
+        h = np.concatenate([A - g, A + g, Om - J1v, Om + J1v])
+        a, feasible = project_to_polygon(a_des, G, h)
+        return a, not feasible
+
+    def _scale_velocity(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """The paper's post-hoc speed scaling (§II-A): exact since eq. 3 is linear."""
+        J = kin.jacobian(self.positions[self.active], q, self.chart)
+        peak = float(np.max(np.abs(J @ qdot)))
+        Om = (1.0 - self.options.margin) * self.limits.max_rate
+        return qdot * (Om / peak) if peak > Om else qdot
+
+
+# ---------------------------------------------------------------------------
+# The naive method (eq. 15, MATH.md §7)
+# ---------------------------------------------------------------------------
+
+
+class NaiveController:
+    """The paper's naive method (NM), eq. 15, with the braking cap of MATH.md §7.
+
+    ``omega_c,i = Omega_max Δs_i / max_j |Δs_j|``, each capped at its braking speed
+    ``sqrt(2 A_max |Δs_i|)``. ``Δs`` is the plain difference to the target angles
+    from the measured angles, never wrapped.
+    """
+
+    name = "nm"
+
+    def __init__(self, rover: Rover, mode: str) -> None:
+        self.rover = rover
+        self.mode = mode
+        self.positions = rover.positions
+        self.limits = rover.steering
+        self.active = np.ones(rover.n_wheels, dtype=bool)
+        self.target: Target | None = None
+        self.target_angles: np.ndarray | None = None
+        self._last_angle: np.ndarray | None = None
+        self._fit_n: np.ndarray | None = None
+
+    def reset(self, initial_angles: np.ndarray, target: Target) -> None:
+        self._last_angle = np.asarray(initial_angles, float).copy()
+        self._fit_n = target.n
+        self.set_target(target)
+
+    def set_target(self, target: Target) -> None:
+        self.target = target
+        self.target_angles = kin.steering_angles_from_n(self.positions, target.n)
+
+    def step(self, measurement: Measurement) -> Command:
+        angle = np.where(np.isfinite(measurement.angle), measurement.angle, self._last_angle)
+        self._last_angle = angle
+        delta = np.where(self.active, self.target_angles - angle, 0.0)
+        peak = float(np.max(np.abs(delta)))
+        if peak < 1e-12:
+            rate = np.zeros_like(delta)
+        else:
+            rate = self.limits.max_rate * delta / peak
+            cap = np.sqrt(2.0 * self.limits.max_accel * np.abs(delta))
+            rate = np.sign(rate) * np.minimum(np.abs(rate), cap)
+        P = self.positions[self.active]
+        self._fit_n = kin.fit_icr(P, angle[self.active], n0=self._fit_n, iterations=5)
+        return Command(rate=rate, angle=np.where(self.active, self.target_angles, np.nan),
+                       icr=self._fit_n)
+
+
+CONTROLLERS = ("sm", "nm")
+
+
+def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller:
+    """Build a controller by its short name (``sm`` or ``nm``)."""
+    if name == "sm":
+        return SynchronizedController(rover, mode, SMOptions(**options))
+    if name == "nm":
+        if options:
+            raise ValueError(f"controller 'nm' takes no options, got {sorted(options)}")
+        return NaiveController(rover, mode)
+    raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")

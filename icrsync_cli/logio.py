@@ -1,0 +1,865 @@
+"""MCAP I/O for run logs (an edge layer: the pure core never imports this module).
+
+A run log is an MCAP file with profile ``""`` whose channels carry JSON messages
+(message encoding ``json``) described by JSON Schemas (schema encoding
+``jsonschema``, draft 2020-12). Every message has a ``t`` field, the simulated time
+in seconds, and is logged with ``log_time = publish_time = round(t * 1e9)`` ns.
+
+Writing goes to ``<path>.part``; the file is renamed to ``path`` only once it has
+been finished (summary, indexes and footer written), so a finished name always
+holds a finished, indexed log. While writing, the current chunk is closed and the
+file flushed at least every ``flush_every_s`` of simulated time, so a process that
+is killed loses at most that much; such an unfinished file is still readable with
+:func:`read_log`, which falls back to a linear scan.
+
+The output holds no wall-clock time, host name or absolute path: identical inputs
+give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import warnings
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from icrsync_cli import __version__
+
+__all__ = [
+    "LIBRARY",
+    "RUN_METADATA_NAME",
+    "SCHEMAS",
+    "LogData",
+    "LogError",
+    "LogTruncatedWarning",
+    "LogWriter",
+    "encode_message",
+    "read_log",
+    "register_schema",
+    "times",
+    "topic_array",
+]
+
+LIBRARY = f"icrsync {__version__}"
+"""Library string written to the MCAP header."""
+
+RUN_METADATA_NAME = "run"
+"""Name of the metadata record holding the ``metadata`` passed to :class:`LogWriter`."""
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+_MAGIC = b"\x89MCAP0\r\n"
+_INF = math.inf
+
+
+class LogError(Exception):
+    """A file that cannot be read as an MCAP run log at all (e.g. bad magic)."""
+
+
+class LogTruncatedWarning(UserWarning):
+    """A log was unfinished or truncated and was read by a linear scan."""
+
+
+# --------------------------------------------------------------------------- schemas
+
+_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+_NUMBER = {"type": "number"}
+_NUMBER_OR_NULL = {"type": ["number", "null"]}
+
+
+def _num(description: str, nullable: bool = False) -> dict[str, Any]:
+    return {**(_NUMBER_OR_NULL if nullable else _NUMBER), "description": description}
+
+
+def _array(description: str, items: Mapping[str, Any], length: int | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"type": "array", "description": description, "items": dict(items)}
+    if length is not None:
+        out["minItems"] = length
+        out["maxItems"] = length
+    return out
+
+
+def _per_wheel(description: str, nullable: bool = False) -> dict[str, Any]:
+    items = _NUMBER_OR_NULL if nullable else _NUMBER
+    return _array(description + "; one item per wheel, in rover wheel order", items)
+
+
+def _schema(name: str, description: str, properties: dict[str, Any]) -> tuple[str, dict]:
+    props = {"t": {"type": "number", "minimum": 0, "description": "simulated time, s"}}
+    props.update(properties)
+    return name, {
+        "$schema": _DRAFT,
+        "title": name,
+        "description": description,
+        "type": "object",
+        "properties": props,
+        "required": list(props),
+        "additionalProperties": True,
+    }
+
+
+_ICR_N = _array(
+    "ICR as a unit vector on the sphere (homogeneous coordinates n = [x, y, 1] / norm), "
+    "dimensionless",
+    _NUMBER,
+    3,
+)
+_ICR_X = "ICR x in the body frame, m; null when the ICR is at infinity (straight motion)"
+_ICR_Y = "ICR y in the body frame, m; null when the ICR is at infinity (straight motion)"
+_CHART = {
+    "type": "string",
+    "enum": ["cartesian", "unisphere"],
+    "description": "chart in which q and qdot are expressed (no unit)",
+}
+_Q = _array("ICR chart coordinates q; m (cartesian) or rad (unisphere)", _NUMBER, 2)
+_QDOT = _array("rate of the chart coordinates; m/s (cartesian) or rad/s (unisphere)", _NUMBER, 2)
+
+SCHEMAS: dict[str, tuple[str, dict]] = {
+    "/steering/actual": _schema(
+        "icrsync.SteeringState",
+        "True steering state of every wheel (simulation ground truth).",
+        {
+            "angle": _per_wheel("steering angle, rad"),
+            "rate": _per_wheel("steering rate, rad/s"),
+        },
+    ),
+    "/steering/measured": _schema(
+        "icrsync.SteeringMeasurement",
+        "Measured steering state; null where a wheel has no valid measurement.",
+        {
+            "angle": _per_wheel("measured steering angle, rad", nullable=True),
+            "rate": _per_wheel("measured steering rate, rad/s", nullable=True),
+        },
+    ),
+    "/steering/command": _schema(
+        "icrsync.SteeringCommand",
+        "Steering command sent to every wheel; null where no command was sent.",
+        {
+            "rate": _per_wheel("commanded steering rate, rad/s", nullable=True),
+            "angle": _per_wheel("commanded (reference) steering angle, rad", nullable=True),
+        },
+    ),
+    "/icr/target": _schema(
+        "icrsync.IcrTarget",
+        "Target instantaneous centre of rotation (ICR) of the current sequence step.",
+        {
+            "x": _num(_ICR_X, nullable=True),
+            "y": _num(_ICR_Y, nullable=True),
+            "n": _ICR_N,
+        },
+    ),
+    "/icr/plan": _schema(
+        "icrsync.IcrPlan",
+        "Planned (reference) ICR and its motion in the chart used by the controller.",
+        {
+            "x": _num(_ICR_X, nullable=True),
+            "y": _num(_ICR_Y, nullable=True),
+            "n": _ICR_N,
+            "chart": _CHART,
+            "q": _Q,
+            "qdot": _QDOT,
+        },
+    ),
+    "/icr/estimate": _schema(
+        "icrsync.IcrEstimate",
+        "Estimated ICR from the measured steering angles, with its covariance.",
+        {
+            "x": _num(_ICR_X, nullable=True),
+            "y": _num(_ICR_Y, nullable=True),
+            "n": _ICR_N,
+            "chart": _CHART,
+            "q": _Q,
+            "qdot": _QDOT,
+            "cov": _array(
+                "covariance of the state [q, qdot], row-major 4x4; units are products of "
+                "the units of q and qdot",
+                _array("one row of the covariance", _NUMBER_OR_NULL, 4),
+                4,
+            ),
+        },
+    ),
+    "/sync": _schema(
+        "icrsync.Synchronization",
+        "Synchronization error of the steering angles with respect to a common ICR.",
+        {
+            "n": _ICR_N,
+            "rmse": {
+                "type": "number",
+                "minimum": 0,
+                "description": "RMS of the wheels' angle errors with respect to the ICR n, rad",
+            },
+        },
+    ),
+    "/drive/command": _schema(
+        "icrsync.DriveCommand",
+        "Drive (wheel rolling) speed command.",
+        {"speed": _per_wheel("commanded wheel ground speed, m/s")},
+    ),
+    "/events": _schema(
+        "icrsync.Event",
+        "Sequence event: a new target ICR, speed and steering mode.",
+        {
+            "x": _num(_ICR_X, nullable=True),
+            "y": _num(_ICR_Y, nullable=True),
+            "n": _ICR_N,
+            "speed": _num("target rover speed, m/s"),
+            "mode": {"type": "string", "description": "steering mode (no unit)"},
+        },
+    ),
+    "/wheels/active": _schema(
+        "icrsync.ActiveWheels",
+        "Which wheels take part in the synchronization.",
+        {
+            "active": _array(
+                "true where the wheel is active; one item per wheel, in rover wheel order",
+                {"type": "boolean"},
+            )
+        },
+    ),
+    "/faults": _schema(
+        "icrsync.Fault",
+        "A wheel fault was detected or injected.",
+        {
+            "wheel": {"type": "string", "description": "wheel name (no unit)"},
+            "reason": {"type": "string", "description": "fault kind or reason (no unit)"},
+        },
+    ),
+    "/contact/forces": _schema(
+        "icrsync.ContactForces",
+        "Wheel-ground contact forces in each wheel's frame.",
+        {
+            "lateral": _per_wheel("lateral contact force, N"),
+            "longitudinal": _per_wheel("longitudinal contact force, N"),
+        },
+    ),
+    "/rover/twist": _schema(
+        "icrsync.Twist",
+        "Rover body twist in the body frame.",
+        {
+            "vx": _num("forward velocity, m/s"),
+            "vy": _num("leftward velocity, m/s"),
+            "wz": _num("yaw rate, rad/s"),
+        },
+    ),
+    "/rover/pose": _schema(
+        "icrsync.Pose2D",
+        "Rover planar pose in the world frame.",
+        {
+            "x": _num("position x, m"),
+            "y": _num("position y, m"),
+            "yaw": _num("heading, rad"),
+        },
+    ),
+    "/controller/status": _schema(
+        "icrsync.ControllerStatus",
+        "Controller status flags; further free-form fields may follow.",
+        {
+            "saturated": {
+                "type": "boolean",
+                "description": "true when a rate or acceleration limit was active (no unit)",
+            },
+            "infeasible": {
+                "type": "boolean",
+                "description": "true when the target could not be reached within limits (no unit)",
+            },
+        },
+    ),
+}
+"""Topic -> (schema name, JSON Schema) for the topics of a run log."""
+
+
+def register_schema(topic: str, schema_name: str, schema: Mapping[str, Any]) -> None:
+    """Add a topic to the module-wide :data:`SCHEMAS` registry.
+
+    Parameters
+    ----------
+    topic : str
+        Topic name.
+    schema_name : str
+        Name written to the MCAP schema record.
+    schema : mapping
+        JSON Schema of the topic's messages.
+
+    Raises
+    ------
+    ValueError
+        If the topic is already registered with a different name or schema.
+    """
+    entry = (schema_name, dict(schema))
+    old = SCHEMAS.get(topic)
+    if old is not None and old != entry:
+        raise ValueError(f"topic {topic!r} is already registered with schema {old[0]!r}")
+    SCHEMAS[topic] = entry
+
+
+# --------------------------------------------------------------------------- encoding
+
+
+def _default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"object of type {type(o).__name__} is not JSON serializable")
+
+
+def _scrub(o: Any) -> Any:
+    """Return ``o`` with numpy converted and non-finite floats replaced by ``None``."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _scrub(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_scrub(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _scrub(o.tolist())
+    if isinstance(o, np.generic):
+        return _scrub(o.item())
+    return o
+
+
+_fast_encode = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=True, ensure_ascii=True, default=_default
+).encode
+_strict_encode = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=False, ensure_ascii=True, default=_default
+).encode
+
+
+def encode_message(msg: Mapping[str, Any]) -> bytes:
+    """Encode a message as compact JSON with no ``NaN``/``Infinity`` tokens.
+
+    Numpy arrays become lists (``ndarray.tolist``), numpy scalars Python scalars, and
+    non-finite floats (NaN, +-inf) become ``null``.
+
+    Parameters
+    ----------
+    msg : mapping
+        The message: a dict of JSON-compatible values, numpy arrays and scalars.
+
+    Returns
+    -------
+    bytes
+        UTF-8 (ASCII) JSON.
+
+    Raises
+    ------
+    TypeError
+        If a value cannot be encoded.
+    """
+    # Fast path: encode with NaN allowed, and scrub only when a non-finite token might
+    # be present. A string value containing "NaN"/"Infinity" merely costs a re-encode.
+    s = _fast_encode(msg)
+    if "NaN" in s or "Infinity" in s:
+        s = _strict_encode(_scrub(msg))
+    return s.encode("ascii")
+
+
+def _schema_bytes(schema: Mapping[str, Any]) -> bytes:
+    return json.dumps(schema, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def _media_type(name: str) -> str:
+    return (
+        "application/yaml"
+        if name.lower().endswith((".yaml", ".yml"))
+        else ("application/octet-stream")
+    )
+
+
+def _check_str_dict(what: str, d: Mapping[str, str]) -> dict[str, str]:
+    out = dict(d)
+    for k, v in out.items():
+        if not isinstance(k, str) or not isinstance(v, str):
+            raise TypeError(f"{what}: keys and values must be str, got {k!r}: {v!r}")
+    return out
+
+
+# --------------------------------------------------------------------------- writer
+
+
+class LogWriter:
+    """Write a run log to an MCAP file, atomically.
+
+    Use as a context manager::
+
+        with LogWriter(path, {"config": "a.yaml"}) as log:
+            log.write("/rover/pose", t, {"t": t, "x": x, "y": y, "yaw": yaw})
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Final file name. Data go to ``<path>.part`` until the log is finished, then the
+        file is renamed (``os.replace``) to ``path``. Parent directories are created.
+    metadata : dict of str to str
+        Written as the metadata record named :data:`RUN_METADATA_NAME` at open.
+    attachments : iterable of (str, bytes)
+        ``(name, data)`` pairs written at open; media type ``application/yaml`` for
+        ``.yaml``/``.yml`` names, else ``application/octet-stream``; log and create
+        times 0.
+    flush_every_s : float, optional
+        At least every this much *simulated* time (message ``t``), the current chunk is
+        closed and written and the file flushed. Must be > 0 (``math.inf`` disables).
+    keep_on_error : bool, optional
+        What ``__exit__`` does on an ``Exception``: keep the finished partial log under
+        ``path`` (default) or delete it. On ``KeyboardInterrupt``, ``SystemExit`` and
+        other non-``Exception`` exits the partial log is always kept.
+
+    Notes
+    -----
+    The MCAP writer is always finished (``finish()``), whether the log is closed,
+    kept or deleted. Messages are JSON (see :func:`encode_message`), uncompressed.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: Mapping[str, str],
+        attachments: Iterable[tuple[str, bytes]] = (),
+        flush_every_s: float = 10.0,
+        keep_on_error: bool = True,
+    ) -> None:
+        if not flush_every_s > 0:
+            raise ValueError(f"flush_every_s must be > 0, got {flush_every_s!r}")
+        run_meta = _check_str_dict("metadata", metadata)
+        atts = [(str(name), bytes(data)) for name, data in attachments]
+        self.path = Path(path)
+        self.part_path = self.path.with_name(self.path.name + ".part")
+        self.flush_every_s = float(flush_every_s)
+        self.keep_on_error = keep_on_error
+        self._schemas: dict[str, tuple[str, dict]] = {}
+        self._schema_ids: dict[tuple[str, bytes], int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self._next_flush_t = -_INF
+        self._closed = False
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.part_path, "wb")  # noqa: SIM115 - closed in _finish
+        try:
+            self._writer = Writer(self._fh, compression=CompressionType.NONE)
+            self._writer.start(profile="", library=LIBRARY)
+            self._writer.add_metadata(RUN_METADATA_NAME, run_meta)
+            for name, data in atts:
+                self._writer.add_attachment(
+                    create_time=0, log_time=0, name=name, media_type=_media_type(name), data=data
+                )
+            self._fh.flush()
+        except BaseException:
+            self._fh.close()
+            self.part_path.unlink(missing_ok=True)
+            raise
+        self._flush_chunk = self._find_chunk_flush()
+
+    # ------------------------------------------------------------------ flushing
+
+    def _find_chunk_flush(self):
+        """Return a callable that closes the current chunk and writes it out.
+
+        mcap >= 1.3 has a public ``Writer.flush()``; older versions only have the
+        private, name-mangled ``__finalize_chunk``. If neither exists, chunks are kept
+        small instead (see ``_flush``), which bounds the loss by size, not time.
+        """
+        public = getattr(self._writer, "flush", None)
+        if callable(public):
+            return public
+        private = getattr(self._writer, "_Writer__finalize_chunk", None)
+        if callable(private):  # pragma: no cover - depends on the mcap version
+
+            def flush() -> None:
+                private()
+                self._fh.flush()
+
+            return flush
+        return None  # pragma: no cover
+
+    def _flush(self) -> None:
+        if self._flush_chunk is not None:
+            self._flush_chunk()
+        else:  # pragma: no cover - fallback for an mcap without any chunk flush
+            self._fh.flush()
+
+    # ------------------------------------------------------------------ API
+
+    def register(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> None:
+        """Register (or override) the schema of a topic for this writer only.
+
+        Must be called before the first :meth:`write` on that topic.
+
+        Parameters
+        ----------
+        topic : str
+            Topic name.
+        schema_name : str
+            Name written to the MCAP schema record.
+        schema : mapping
+            JSON Schema of the messages.
+
+        Raises
+        ------
+        ValueError
+            If the topic's channel already exists with a different schema.
+        """
+        entry = (schema_name, dict(schema))
+        if topic in self._channels and self._schemas.get(topic, SCHEMAS.get(topic)) != entry:
+            raise ValueError(f"topic {topic!r} is already in use with another schema")
+        self._schemas[topic] = entry
+
+    def _open_channel(self, topic: str) -> int:
+        self._check_open()
+        entry = self._schemas.get(topic) or SCHEMAS.get(topic)
+        if entry is None:
+            raise ValueError(
+                f"unknown topic {topic!r}: not in logio.SCHEMAS and not registered with "
+                "LogWriter.register()"
+            )
+        name, schema = entry
+        data = _schema_bytes(schema)
+        schema_id = self._schema_ids.get((name, data))
+        if schema_id is None:
+            schema_id = self._writer.register_schema(name, SCHEMA_ENCODING, data)
+            self._schema_ids[(name, data)] = schema_id
+        channel_id = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id)
+        self._channels[topic] = channel_id
+        self._seq[channel_id] = 0
+        return channel_id
+
+    def write(self, topic: str, t: float, msg: Mapping[str, Any]) -> None:
+        """Log one message.
+
+        Parameters
+        ----------
+        topic : str
+            Topic; must be in :data:`SCHEMAS` or registered with :meth:`register`.
+        t : float
+            Simulated time, s, >= 0; ``log_time = publish_time = round(t * 1e9)`` ns.
+        msg : mapping
+            The message (should contain ``t``); see :func:`encode_message`.
+
+        Raises
+        ------
+        ValueError
+            Unknown topic, non-finite or negative ``t``, or a closed writer.
+        TypeError
+            A value that cannot be encoded as JSON.
+        """
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = self._open_channel(topic)
+        elif self._closed:
+            self._check_open()
+        if not 0.0 <= t < _INF:
+            raise ValueError(f"{topic}: time must be finite and >= 0, got {t!r}")
+        try:
+            data = encode_message(msg)
+        except (TypeError, ValueError) as e:
+            raise TypeError(f"{topic}: cannot encode message at t={t}: {e}") from e
+        ns = round(t * 1e9)
+        seq = self._seq[channel_id] + 1
+        self._seq[channel_id] = seq
+        self._writer.add_message(channel_id, ns, data, ns, seq)
+        if t >= self._next_flush_t:
+            self._flush()
+            self._next_flush_t = t + self.flush_every_s
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a metadata record.
+
+        Parameters
+        ----------
+        name : str
+            Record name (:data:`RUN_METADATA_NAME` is used by the constructor).
+        data : dict of str to str
+            Key-value pairs.
+        """
+        self._check_open()
+        self._writer.add_metadata(name, _check_str_dict(f"metadata {name!r}", data))
+
+    def close(self) -> None:
+        """Finish the log and rename ``<path>.part`` to ``path``. Idempotent."""
+        if self._closed:
+            return
+        self._finish(keep=True)
+
+    def abort(self, keep_partial: bool) -> None:
+        """Finish the log after an error or interrupt. Idempotent.
+
+        Parameters
+        ----------
+        keep_partial : bool
+            If true, the finished, indexed log of everything written so far is renamed
+            to ``path``; else it is deleted.
+        """
+        if self._closed:
+            return
+        self._finish(keep=keep_partial)
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` or :meth:`abort` has run."""
+        return self._closed
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path}: log writer is closed")
+
+    def _finish(self, keep: bool) -> None:
+        self._closed = True
+        try:
+            try:
+                self._writer.finish()
+                self._fh.flush()
+                if keep:
+                    os.fsync(self._fh.fileno())
+            finally:
+                self._fh.close()
+        except BaseException:
+            if not keep:
+                self.part_path.unlink(missing_ok=True)
+            raise
+        if keep:
+            os.replace(self.part_path, self.path)
+        else:
+            self.part_path.unlink(missing_ok=True)
+
+    def __enter__(self) -> LogWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            self.close()
+        elif issubclass(exc_type, Exception):
+            self.abort(keep_partial=self.keep_on_error)
+        else:  # KeyboardInterrupt, SystemExit, ...: keep; the caller reports it
+            self.abort(keep_partial=True)
+        return False
+
+
+# --------------------------------------------------------------------------- reader
+
+
+@dataclass
+class LogData:
+    """A decoded run log.
+
+    Attributes
+    ----------
+    metadata : dict of str to dict of str to str
+        Metadata records by name.
+    attachments : dict of str to bytes
+        Attachment data by name.
+    topics : dict of str to list of dict
+        Decoded JSON messages per topic, in log-time order.
+    truncated : bool
+        True if the file was unfinished or truncated and was read by a linear scan.
+    log_times : dict of str to list of int
+        MCAP ``log_time`` (ns) of every message, parallel to ``topics``.
+    """
+
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    topics: dict[str, list[dict]] = field(default_factory=dict)
+    truncated: bool = False
+    log_times: dict[str, list[int]] = field(default_factory=dict)
+
+
+class _Raw:
+    """Records collected from a file before decoding."""
+
+    def __init__(self) -> None:
+        self.channels: dict[int, Channel] = {}
+        self.messages: list[Message] = []
+        self.metadata: list[Metadata] = []
+        self.attachments: list[Attachment] = []
+
+
+def _read_indexed(f: io.BufferedReader, size: int) -> _Raw | None:
+    """Read a finished file through its summary; None if it is unfinished."""
+    if size < 2 * len(_MAGIC):
+        return None
+    f.seek(size - len(_MAGIC))
+    if f.read(len(_MAGIC)) != _MAGIC:
+        return None
+    f.seek(0)
+    raw = _Raw()
+    reader = make_reader(f, validate_crcs=True)
+    summary = reader.get_summary()
+    if summary is None:
+        return None
+    raw.channels.update(summary.channels)
+    for _schema, channel, message in reader.iter_messages(log_time_order=True):
+        raw.channels.setdefault(channel.id, channel)
+        raw.messages.append(message)
+    raw.metadata.extend(reader.iter_metadata())
+    raw.attachments.extend(reader.iter_attachments())
+    return raw
+
+
+def _read_linear(f: io.BufferedReader) -> tuple[_Raw, bool]:
+    """Scan records from the start; return what was read and whether it was complete."""
+    f.seek(0)
+    raw = _Raw()
+    complete = False
+    footer_seen = False
+    try:
+        for record in StreamReader(f, validate_crcs=True).records:
+            if isinstance(record, Message):
+                raw.messages.append(record)
+            elif isinstance(record, Channel):
+                raw.channels[record.id] = record
+            elif isinstance(record, Metadata):
+                raw.metadata.append(record)
+            elif isinstance(record, Attachment):
+                raw.attachments.append(record)
+            elif isinstance(record, Footer):
+                footer_seen = True
+        complete = True
+    except Exception:  # noqa: BLE001 - any error ends a truncated file; keep the prefix
+        complete = False
+    raw.messages.sort(key=lambda m: m.log_time)  # stable: file order within a time
+    return raw, complete
+
+
+def _decode(path: Path, raw: _Raw, truncated: bool) -> LogData:
+    data = LogData(truncated=truncated)
+    for md in raw.metadata:
+        data.metadata[md.name] = dict(md.metadata)
+    for att in raw.attachments:
+        data.attachments[att.name] = bytes(att.data)
+    for ch in sorted(raw.channels.values(), key=lambda c: c.id):
+        if ch.message_encoding == MESSAGE_ENCODING:
+            data.topics.setdefault(ch.topic, [])
+            data.log_times.setdefault(ch.topic, [])
+    loads = json.loads
+    for m in raw.messages:
+        ch = raw.channels.get(m.channel_id)
+        if ch is None or ch.message_encoding != MESSAGE_ENCODING:
+            continue
+        try:
+            msg = loads(m.data)
+        except ValueError as e:
+            raise LogError(
+                f"{path}: message on {ch.topic} at log_time {m.log_time} ns is not valid JSON: {e}"
+            ) from e
+        data.topics[ch.topic].append(msg)
+        data.log_times[ch.topic].append(m.log_time)
+    return data
+
+
+def read_log(path: str | os.PathLike[str]) -> LogData:
+    """Read a run log.
+
+    A finished file is read through its index. An unfinished or truncated one (no
+    footer, or an error midway) is read by a linear scan that keeps every record
+    decoded before the damage; then one :class:`LogTruncatedWarning` is emitted and
+    ``truncated`` is set.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The MCAP file.
+
+    Returns
+    -------
+    LogData
+        Metadata, attachments and decoded messages.
+
+    Raises
+    ------
+    LogError
+        If the file is not MCAP (bad magic) or a message is not valid JSON.
+    FileNotFoundError
+        If the file does not exist.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        if f.read(len(_MAGIC)) != _MAGIC:
+            raise LogError(f"{path}: not an MCAP file (bad magic)")
+        size = f.seek(0, io.SEEK_END)
+        try:
+            raw = _read_indexed(f, size)
+        except Exception:  # noqa: BLE001 - a damaged index: fall back to a scan
+            raw = None
+        truncated = False
+        if raw is None:
+            raw, complete = _read_linear(f)
+            truncated = not complete
+    if truncated:
+        warnings.warn(
+            f"{path}: log is unfinished or truncated; read {len(raw.messages)} messages "
+            "by a linear scan",
+            LogTruncatedWarning,
+            stacklevel=2,
+        )
+    return _decode(path, raw, truncated)
+
+
+def topic_array(data: LogData, topic: str, field: str) -> np.ndarray:
+    """Stack one field of a topic's messages into a float array.
+
+    Parameters
+    ----------
+    data : LogData
+        A log read by :func:`read_log`.
+    topic : str
+        Topic name; a topic absent from the log gives an empty array.
+    field : str
+        Message field. Scalars give shape ``(M,)``, lists ``(M, N)``, and so on;
+        ``None`` (and a field missing from a message) becomes NaN, booleans 0/1.
+
+    Returns
+    -------
+    numpy.ndarray
+        Float array with one row per message.
+
+    Raises
+    ------
+    ValueError
+        If the field is ragged or not numeric.
+    """
+    msgs = data.topics.get(topic, [])
+    if not msgs:
+        return np.empty((0,), dtype=float)
+    try:
+        return np.array([m.get(field) for m in msgs], dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{topic}.{field}: not a regular numeric field: {e}") from e
+
+
+def times(data: LogData, topic: str) -> np.ndarray:
+    """Times of a topic's messages, s.
+
+    Parameters
+    ----------
+    data : LogData
+        A log read by :func:`read_log`.
+    topic : str
+        Topic name; a topic absent from the log gives an empty array.
+
+    Returns
+    -------
+    numpy.ndarray
+        The messages' ``t`` field, or ``log_time / 1e9`` for a message without a
+        numeric ``t``; shape ``(M,)``.
+    """
+    msgs = data.topics.get(topic, [])
+    lts = data.log_times.get(topic, [])
+    out = np.empty(len(msgs), dtype=float)
+    for i, m in enumerate(msgs):
+        t = m.get("t")
+        if isinstance(t, (int, float)) and not isinstance(t, bool):
+            out[i] = t
+        else:
+            out[i] = lts[i] / 1e9 if i < len(lts) else math.nan
+    return out

@@ -1,0 +1,191 @@
+"""Frozen value types shared by every layer: rover geometry, limits, sequences.
+
+These are built once, validated, at the edge (``icrsync_cli.config``) and are then
+trusted by the pure core. All quantities are SI units and radians, in the rover body
+frame (x forward, y left, z up), as in the paper's Fig. 3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+POINT_TURN = "point_turn"
+ACKERMANN = "ackermann"
+MODES = (POINT_TURN, ACKERMANN)
+
+FAULT_BLOCKED = "blocked"
+FAULT_SLOW = "slow"
+FAULT_DROPOUT = "dropout"
+FAULT_KINDS = (FAULT_BLOCKED, FAULT_SLOW, FAULT_DROPOUT)
+
+
+@dataclass(frozen=True)
+class Wheel:
+    """One steerable wheel: its name and the position of its steering axis.
+
+    ``x`` and ``y`` are metres in the body frame.
+    """
+
+    name: str
+    x: float
+    y: float
+
+
+@dataclass(frozen=True)
+class SteeringLimits:
+    """Limits of every steering unit (paper Table II).
+
+    Attributes
+    ----------
+    max_rate : float
+        ``Omega_max``, rad/s, > 0.
+    max_accel : float
+        ``A_max``, rad/s^2, > 0.
+    min_angle, max_angle : float
+        Mechanical range of the steering angle, rad.
+    """
+
+    max_rate: float
+    max_accel: float
+    min_angle: float = -math.pi / 2
+    max_angle: float = math.pi / 2
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Sample rate and gains of the nested P-controller (paper eq. 7-8, MATH.md §5).
+
+    The defaults place both closed-loop poles of eq. 8 on the real axis inside the
+    unit circle at 5 Hz (z = 0.883 and 0.487), so the approach does not overshoot.
+
+    Attributes
+    ----------
+    rate_hz : float
+        Controller sample rate, Hz; ``T = 1 / rate_hz``.
+    kv : float
+        Outer (position) gain ``K_v``, 1/s.
+    ka : float
+        Inner (velocity) gain ``K_a``, 1/s.
+    repulsion : float
+        ``epsilon`` of eq. 7, 1/m (point-turn mode only).
+    """
+
+    rate_hz: float = 5.0
+    kv: float = 0.5
+    ka: float = 3.0
+    repulsion: float = 0.5
+
+    @property
+    def T(self) -> float:
+        """Sample period in s."""
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """1-sigma white noise of the steering sensors.
+
+    ``angle_noise`` in rad, ``rate_noise`` in rad/s.
+    """
+
+    angle_noise: float = 0.0
+    rate_noise: float = 0.0
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Quasi-static slip contact model parameters (MATH.md §10).
+
+    Attributes
+    ----------
+    lateral_stiffness : float
+        ``C_lat``, N·s/m.
+    longitudinal_stiffness : float
+        ``C_long``, N·s/m.
+    rolling_resistance : float
+        Constant rolling resistance added to the drive effort, N per wheel.
+    """
+
+    lateral_stiffness: float = 2000.0
+    longitudinal_stiffness: float = 2000.0
+    rolling_resistance: float = 0.0
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A simulated fault of one wheel.
+
+    ``kind`` is ``blocked`` (steering stops from ``t`` on), ``slow`` (reaches only
+    ``rate_scale`` of any commanded speed from ``t`` on) or ``dropout`` (no
+    measurement in ``[t, until)``). Times in s.
+    """
+
+    wheel: str
+    kind: str
+    t: float
+    until: float | None = None
+    rate_scale: float | None = None
+
+
+@dataclass(frozen=True)
+class Rover:
+    """A validated rover: geometry, steering limits, controller, sensors, contact."""
+
+    name: str
+    wheels: tuple[Wheel, ...]
+    steering: SteeringLimits
+    controller: ControllerGains = field(default_factory=ControllerGains)
+    sensors: SensorNoise = field(default_factory=SensorNoise)
+    contact: ContactParams = field(default_factory=ContactParams)
+    faults: tuple[Fault, ...] = ()
+
+    @property
+    def n_wheels(self) -> int:
+        return len(self.wheels)
+
+    @property
+    def wheel_names(self) -> tuple[str, ...]:
+        return tuple(w.name for w in self.wheels)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Wheel positions, shape (N, 2), metres, body frame."""
+        return np.array([[w.x, w.y] for w in self.wheels], dtype=float)
+
+
+@dataclass(frozen=True)
+class Event:
+    """A time-stamped steering/driving event (paper Table I).
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    icr : tuple of float
+        Target ICR ``(x, y)`` in metres, body frame. An ICR at infinity is written
+        with ``inf`` as in ``(0, inf)`` (wheels straight) or ``(inf, 0)`` (sideways).
+    speed : float
+        m/s of the rover centre in Ackermann mode, rad/s about the ICR in point turn.
+    """
+
+    t: float
+    icr: tuple[float, float]
+    speed: float
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """A validated steering sequence.
+
+    ``rover`` is the rover path exactly as written in the file (or None), kept for
+    the log's metadata; the resolved rover is passed separately.
+    """
+
+    name: str
+    mode: str
+    events: tuple[Event, ...]
+    duration: float
+    rover: str | None = None

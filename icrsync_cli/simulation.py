@@ -1,0 +1,287 @@
+"""The simulation loop: events → controller → actuators → sensors → metrics.
+
+Pure: it takes validated dataclasses and a ``numpy.random.Generator`` and hands one
+``StepRecord`` per period to a caller-supplied sink (the CLI's MCAP writer, a test's
+list, or nothing). It returns the run's summary as plain data.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics as kin
+from .actuators import (
+    ActuatorState,
+    command_infeasible,
+    rest_to_rest_time,
+    step_actuators,
+)
+from .contact import drive_speeds_from_icr, icr_scale
+from .controllers import ChartState, Controller, Measurement, Target
+from .model import Rover, Sequence
+
+ARRIVAL_ANGLE = math.radians(0.5)
+ARRIVAL_RATE = 0.005
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """Everything that happened in one period ``[t, t + T)``.
+
+    Angles in rad, rates in rad/s, body frame; arrays of shape (N,) are in the rover
+    file's wheel order.
+
+    Attributes
+    ----------
+    t : float
+        Start of the period, s; the measurement and command belong to it.
+    t_end : float
+        End of the period, s; ``actual`` and ``fit_n`` belong to it.
+    measured_angle, measured_rate : (N,) ndarray
+        What the controller saw (NaN where missing).
+    command_rate, command_angle : (N,) ndarray
+        Commanded speeds and planned angles (NaN where none).
+    actual_angle, actual_rate : (N,) ndarray
+        True actuator state after the period.
+    target_n : (3,) ndarray
+        Target ICR.
+    plan : ChartState or None
+        SM's planned ICR state.
+    drive_speed : (N,) ndarray
+        Drive speed command of every wheel, m/s.
+    fit_n : (3,) ndarray
+        ICR fitted to the actual angles (MATH.md §9).
+    rmse : float
+        Steering RMSE of the actual angles against ``fit_n``, rad.
+    saturated : bool
+        Some wheel's command was infeasible for the actuator.
+    infeasible : bool
+        The controller found no ICR acceleration within every limit.
+    active : (N,) ndarray of bool
+    """
+
+    t: float
+    t_end: float
+    measured_angle: np.ndarray
+    measured_rate: np.ndarray
+    command_rate: np.ndarray
+    command_angle: np.ndarray
+    actual_angle: np.ndarray
+    actual_rate: np.ndarray
+    target_n: np.ndarray
+    plan: ChartState | None
+    drive_speed: np.ndarray
+    fit_n: np.ndarray
+    rmse: float
+    saturated: bool
+    infeasible: bool
+    active: np.ndarray
+
+
+@dataclass
+class _Arrival:
+    t: float
+    target_angles: np.ndarray
+    lower_bound_s: float
+    arrival_s: float | None = None
+
+
+@dataclass
+class RunResult:
+    """Summary of a run, plain data ready for JSON (SI units, degrees where named)."""
+
+    summary: dict
+    periods: int
+    records: list[StepRecord] = field(default_factory=list)
+
+
+def event_target(event_icr: tuple[float, float], speed: float, t: float) -> Target:
+    """The controller's target for an event (homogeneous ICR, MATH.md §2)."""
+    return Target(n=kin.icr_to_n(event_icr), speed=float(speed), t=float(t))
+
+
+def simulate(
+    rover: Rover,
+    sequence: Sequence,
+    controller: Controller,
+    rng: np.random.Generator,
+    sink: Callable[[StepRecord], None] | None = None,
+    keep_records: bool = False,
+    should_stop: Callable[[], bool] | None = None,
+) -> RunResult:
+    """Run a sequence against a controller on the kinematic actuator model.
+
+    Parameters
+    ----------
+    rover : Rover
+    sequence : Sequence
+    controller : Controller
+        A fresh controller for ``rover`` and ``sequence.mode``.
+    rng : numpy.random.Generator
+        The only source of randomness (sensor noise).
+    sink : callable, optional
+        Called with each period's ``StepRecord`` as soon as it is complete.
+    keep_records : bool
+        Also return every record in the result (tests use this).
+    should_stop : callable, optional
+        Polled every period; a True answer ends the run early and cleanly.
+
+    Returns
+    -------
+    RunResult
+    """
+    P = rover.positions
+    N = rover.n_wheels
+    limits = rover.steering
+    T = rover.controller.T
+    periods = int(round(sequence.duration / T))
+    events = sequence.events
+    first = events[0]
+    target = event_target(first.icr, 0.0, 0.0)
+    angles0 = kin.steering_angles_from_n(P, target.n)
+    state = ActuatorState(angles0.copy(), np.zeros(N), np.zeros(N))
+    controller.reset(angles0.copy(), target)
+
+    metrics = _Metrics(N, limits.max_rate, limits.max_accel, T)
+    arrivals: list[_Arrival] = []
+    records: list[StepRecord] = []
+    next_event = 0
+    fit_n = target.n
+    noise = rover.sensors
+    completed = 0
+    for k in range(periods):
+        if should_stop is not None and should_stop():
+            break
+        t = k * T
+        while next_event < len(events) and events[next_event].t <= t + 1e-9:
+            ev = events[next_event]
+            target = event_target(ev.icr, ev.speed, ev.t)
+            controller.set_target(target)
+            goal = kin.steering_angles_from_n(P, target.n)
+            arrivals.append(
+                _Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits))
+            )
+            next_event += 1
+
+        measured_angle = state.angle + noise.angle_noise * rng.standard_normal(N)
+        measured_rate = state.rate + noise.rate_noise * rng.standard_normal(N)
+        measurement = Measurement(t, measured_angle, measured_rate)
+        command = controller.step(measurement)
+
+        icr = command.icr
+        k_scale = icr_scale(icr, target.speed, sequence.mode)
+        steer_for_drive = np.where(
+            np.isfinite(measured_angle), measured_angle, kin.steering_angles_from_n(P, icr)
+        )
+        drive = drive_speeds_from_icr(P, steer_for_drive, icr, k_scale)
+
+        saturated = bool(np.any(command_infeasible(command.rate, state.profile_rate, limits, T)))
+        new_state = step_actuators(state, command.rate, limits, T)
+        metrics.add_motion(state, new_state)
+        state = new_state
+
+        active = np.ones(N, dtype=bool)
+        fit_n = kin.fit_icr(P, state.angle, n0=fit_n, iterations=8)
+        rmse = kin.steering_rmse(P, state.angle, fit_n)
+        t_end = (k + 1) * T
+        metrics.add_step(rmse, saturated, command.infeasible)
+        if arrivals:
+            arr = arrivals[-1]
+            if arr.arrival_s is None and _arrived(state, arr.target_angles):
+                arr.arrival_s = max(0.0, t_end - arr.t)
+
+        record = StepRecord(
+            t=t,
+            t_end=t_end,
+            measured_angle=measured_angle,
+            measured_rate=measured_rate,
+            command_rate=command.rate,
+            command_angle=command.angle,
+            actual_angle=state.angle,
+            actual_rate=state.rate,
+            target_n=target.n,
+            plan=command.plan,
+            drive_speed=drive,
+            fit_n=fit_n,
+            rmse=rmse,
+            saturated=saturated,
+            infeasible=command.infeasible,
+            active=active,
+        )
+        if sink is not None:
+            sink(record)
+        if keep_records:
+            records.append(record)
+        completed += 1
+
+    final_target = kin.steering_angles_from_n(P, target.n)
+    final_error = float(np.max(np.abs(state.angle - final_target)))
+    summary = metrics.summary()
+    summary.update(
+        controller=controller.name,
+        sequence=sequence.name,
+        mode=sequence.mode,
+        periods=completed,
+        duration_s=completed * T,
+        final_error_deg=math.degrees(final_error),
+        arrivals=[
+            {
+                "t": a.t,
+                "arrival_s": a.arrival_s,
+                "lower_bound_s": a.lower_bound_s,
+            }
+            for a in arrivals
+        ],
+    )
+    return RunResult(summary=summary, periods=completed, records=records)
+
+
+def _arrived(state: ActuatorState, goal: np.ndarray) -> bool:
+    return bool(
+        np.all(np.abs(state.angle - goal) <= ARRIVAL_ANGLE)
+        and np.all(np.abs(state.rate) < ARRIVAL_RATE)
+    )
+
+
+class _Metrics:
+    """Running totals for the summary."""
+
+    def __init__(self, N: int, max_rate: float, max_accel: float, T: float) -> None:
+        self.max_rate = max_rate
+        self.max_accel = max_accel
+        self.T = T
+        self.rmse_sum = 0.0
+        self.rmse_max = 0.0
+        self.steps = 0
+        self.saturated = 0
+        self.infeasible = 0
+        self.rate_peak = 0.0
+        self.accel_peak = 0.0
+
+    def add_motion(self, before: ActuatorState, after: ActuatorState) -> None:
+        self.rate_peak = max(self.rate_peak, float(np.max(np.abs(after.rate))))
+        accel = np.abs(after.rate - before.rate) / self.T
+        self.accel_peak = max(self.accel_peak, float(np.max(accel)))
+
+    def add_step(self, rmse: float, saturated: bool, infeasible: bool) -> None:
+        self.rmse_sum += rmse
+        self.rmse_max = max(self.rmse_max, rmse)
+        self.steps += 1
+        self.saturated += int(saturated)
+        self.infeasible += int(infeasible)
+
+    def summary(self) -> dict:
+        mean = self.rmse_sum / self.steps if self.steps else 0.0
+        return {
+            "steering_rmse_deg": {"mean": math.degrees(mean), "max": math.degrees(self.rmse_max)},
+            "limits": {
+                "max_rate_ratio": self.rate_peak / self.max_rate,
+                "max_accel_ratio": self.accel_peak / self.max_accel,
+            },
+            "commands_saturated": self.saturated,
+            "plan_infeasible": self.infeasible,
+        }
