@@ -33,8 +33,8 @@ steering:
 
 controller:
   rate_hz: 5              # Hz
-  kv: 0.5                 # 1/s, outer (position) gain K_v
-  ka: 3.0                 # 1/s, inner (velocity) gain K_a
+  kv: 1.0                 # 1/s, outer (position) gain K_v
+  ka: 4.0                 # 1/s, inner (velocity) gain K_a
   repulsion: 0.5          # 1/m, epsilon of eq. 7 (point-turn mode only)
 
 sensors:

@@ -119,7 +119,7 @@ _EXOMARS: dict[str, Any] = {
         "min_angle": -1.5707963,
         "max_angle": 1.5707963,
     },
-    "controller": {"rate_hz": 5, "kv": 0.5, "ka": 3.0, "repulsion": 0.5},
+    "controller": {"rate_hz": 5, "kv": 1.0, "ka": 4.0, "repulsion": 0.5},
     "sensors": {"angle_noise": 0.0, "rate_noise": 0.0},
     "contact": {
         "lateral_stiffness": 2000.0,
@@ -261,7 +261,6 @@ def _number(
     lo_open: bool = False,
     hi_open: bool = False,
     unit: str = "",
-    why_hi: str = "",
 ) -> float:
     """Check a finite number against ``[lo, hi]`` (ends open as asked); return a float.
 
@@ -277,8 +276,6 @@ def _number(
         Whether the bound itself is excluded.
     unit : str
         Unit appended to bounds in messages.
-    why_hi : str
-        Reason for the upper bound, appended to its message.
 
     Returns
     -------
@@ -308,8 +305,7 @@ def _number(
         raise ConfigError(src, key, f"must be {op} {_fmt_num(lo)}{u}, got {_fmt_num(value)}")
     if hi is not None and (value >= hi if hi_open else value > hi):
         op = "<" if hi_open else "<="
-        why = f" ({why_hi})" if why_hi else ""
-        raise ConfigError(src, key, f"must be {op} {_fmt_num(hi)}{u}{why}, got {_fmt_num(value)}")
+        raise ConfigError(src, key, f"must be {op} {_fmt_num(hi)}{u}, got {_fmt_num(value)}")
     return float(value)
 
 
@@ -360,7 +356,7 @@ def _list(value: Any, src: str, key: str, lo: int, hi: int, what: str) -> list[A
         raise ConfigError(src, key, f"expected a list of {what}, got {_describe(value)}")
     if len(value) < lo:
         if lo == 1:
-            raise ConfigError(src, key, f"must list at least one of {what}, got none")
+            raise ConfigError(src, key, f"must not be empty; list at least one of the {what}")
         raise ConfigError(src, key, f"must list at least {lo} {what}, got {len(value)}")
     if len(value) > hi:
         raise ConfigError(src, key, f"must list at most {hi} {what}, got {len(value)}")
@@ -638,15 +634,14 @@ def _wheels(value: Any, src: str) -> tuple[Wheel, ...]:
 
 
 def _angle_limit(value: Any, src: str, key: str) -> float:
-    a = _number(
-        value,
-        src,
-        key,
-        lo=-HALF_PI - ANGLE_SNAP,
-        hi=HALF_PI + ANGLE_SNAP,
-        unit="rad",
-        why_hi="steering axes are folded to [-pi/2, pi/2]",
-    )
+    a = _number(value, src, key)
+    if not -HALF_PI - ANGLE_SNAP <= a <= HALF_PI + ANGLE_SNAP:
+        raise ConfigError(
+            src,
+            key,
+            f"must be within [-pi/2, pi/2] rad (+-{_fmt_num(HALF_PI)}; steering axes are "
+            f"folded to that range), got {_fmt_num(a)}",
+        )
     if abs(a - HALF_PI) <= ANGLE_SNAP:
         return HALF_PI
     if abs(a + HALF_PI) <= ANGLE_SNAP:
@@ -726,7 +721,7 @@ def _faults(value: Any, src: str, wheels: tuple[Wheel, ...]) -> tuple[Fault, ...
             raise ConfigError(
                 src,
                 key,
-                f"unknown fault kind {_fmt_str(k)}{hint}; use one of {', '.join(FAULT_KINDS)}",
+                f"unknown fault kind {_fmt_str(k)} (use one of {', '.join(FAULT_KINDS)}){hint}",
             )
         return k
 
@@ -954,7 +949,7 @@ def _mode(value: Any, src: str) -> str:
     if mode not in MODES:
         hint = _did_you_mean(mode, MODES)
         raise ConfigError(
-            src, "mode", f"unknown mode {_fmt_str(mode)}{hint}; use one of {', '.join(MODES)}"
+            src, "mode", f"unknown mode {_fmt_str(mode)} (use one of {', '.join(MODES)}){hint}"
         )
     return mode
 
@@ -989,7 +984,7 @@ def _icr(value: Any, src: str, key: str, mode: str) -> tuple[float, float]:
         try:
             _require_number(v, src, key)
         except ConfigError as e:
-            raise ConfigError(src, key, f"{axis}: {e.message}") from None
+            raise ConfigError(src, key, f"{axis} coordinate: {e.message}") from None
         if math.isnan(v):
             raise ConfigError(src, key, f"{axis} is NaN; give a number")
         if math.isinf(v):
@@ -1034,9 +1029,14 @@ def _check_reachable(events: list[Event], src: str, rover: Rover, mode: str) -> 
         i = int(m.group(1))
         return f"wheel {names[i]}" if 0 <= i < len(names) else m.group(0)
 
+    # transition_problem is pure and costs milliseconds; sequences repeat transitions.
+    seen: dict[tuple[Any, tuple[float, float]], str | None] = {}
     prev: tuple[float, float] | None = None
     for k, ev in enumerate(events):
-        problem = transition_problem(positions, limits, mode, prev, ev.icr)
+        pair = (prev, ev.icr)
+        if pair not in seen:
+            seen[pair] = transition_problem(positions, limits, mode, prev, ev.icr)
+        problem = seen[pair]
         if problem is not None:
             problem = _WHEEL_INDEX_RE.sub(name_wheel, problem)
             if prev is None:

@@ -261,10 +261,14 @@ class SMOptions:
         velocity after integrating (§II-A).
     margin : float
         Fraction of both limits held in reserve (MATH.md §4 suggests 10%).
+    braking : float
+        Fraction of the (reduced) acceleration limit planned for braking onto the
+        target (polygon variant only); the rest absorbs the ``g`` term.
     """
 
     saturation: str = SATURATION_POLYGON
     margin: float = 0.1
+    braking: float = 0.7
 
 
 class SynchronizedController:
@@ -309,6 +313,7 @@ class SynchronizedController:
     def set_target(self, target: Target) -> None:
         self.target = target
         self.target_q = kin.q_from_n(target.n, self.chart, near=self.state.q)
+        self._target_angles = kin.steering_angles_from_n(self.positions, target.n)
         self.reference_distance = float(np.linalg.norm(self.target_q - self.state.q))
 
     def step(self, measurement: Measurement) -> Command:
@@ -367,9 +372,15 @@ class SynchronizedController:
         # Ask only for an ICR speed the wheels can reach, keeping the field's
         # direction; otherwise the projection trades direction for speed and the ICR
         # leaves the field's path toward a frontier.
-        peak = float(np.max(np.abs(J1 @ v_des)))
-        if peak > Om:
-            v_des = v_des * (Om / peak)
+        # Each wheel must also be able to stop on its target angle: cap its implied
+        # rate at the braking speed sqrt(2 A |Δs|), as a ramped drive's own trapezoid
+        # does (MATH.md §7), so the P-controller's tail does not overshoot.
+        remaining = self._target_angles[self.active] - kin.steering_angles(P, state.q, self.chart)
+        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * np.abs(remaining)))
+        implied = np.abs(J1 @ v_des)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(implied > cap, cap / implied, 1.0)
+        v_des = v_des * float(np.min(ratio))
         a_des = g_ka * (v_des - state.qdot)
         G = np.vstack([J, -J, self.T * J1, -self.T * J1])
         h = np.concatenate([A - g, A + g, Om - J1v, Om + J1v])
@@ -434,6 +445,37 @@ class NaiveController:
         self._fit_n = kin.fit_icr(P, angle[self.active], n0=self._fit_n, iterations=5)
         return Command(rate=rate, angle=np.where(self.active, self.target_angles, np.nan),
                        icr=self._fit_n)
+
+
+def closed_loop_poles(kv: float, ka: float, T: float) -> dict:
+    """Poles of the nested P-controller without saturation (eq. 8, MATH.md §5).
+
+    ``G(z) = Kv Ka T²(z+1) / (2z² + (Kv Ka T² - 4 + 2 Ka T) z + Ka (Kv T² - 2T) + 2)``.
+
+    Parameters
+    ----------
+    kv, ka : float
+        Gains, 1/s.
+    T : float
+        Sample period, s.
+
+    Returns
+    -------
+    dict
+        ``poles`` as ``[re, im]`` pairs, ``stable`` (both inside the unit circle) and
+        ``no_overshoot`` (both real and positive).
+    """
+    coeffs = [2.0, kv * ka * T * T - 4.0 + 2.0 * ka * T, ka * (kv * T * T - 2.0 * T) + 2.0]
+    roots = np.roots(coeffs)
+    real = bool(np.all(np.abs(roots.imag) < 1e-12))
+    return {
+        "kv": kv,
+        "ka": ka,
+        "T": T,
+        "poles": [[float(r.real), float(r.imag)] for r in sorted(roots, key=lambda r: -r.real)],
+        "stable": bool(np.all(np.abs(roots) < 1.0)),
+        "no_overshoot": real and bool(np.all(roots.real > 0.0)),
+    }
 
 
 CONTROLLERS = ("sm", "nm")

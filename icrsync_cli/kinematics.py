@@ -422,25 +422,33 @@ def transition_problem(
     n_from = icr_to_n(icr_from)
     q0 = q_from_n(n_from, chart)
     q1 = q_from_n(n_to, chart, near=q0)
-    # The last non-zero sign of each W_i: a sample landing exactly on a frontier must
-    # not hide the crossing.
-    side = np.sign(axis_terms(positions, n_from_q(q0, chart))[1])
-    for lam in np.linspace(0.0, 1.0, samples)[1:]:
-        n = n_from_q(q0 + lam * (q1 - q0), chart)
-        U, W = axis_terms(positions, n)
-        if chart == UNISPHERE and n[2] < 1e-9 and abs(n[0]) > 1.0 - 1e-9:
-            return "the path passes the chart's pole"
-        crossed = np.flatnonzero(np.sign(W) * side < 0)
-        if crossed.size:
+    lam = np.linspace(0.0, 1.0, samples)
+    qs = q0[None, :] + lam[:, None] * (q1 - q0)[None, :]
+    if chart == CARTESIAN:
+        n = np.column_stack([qs, np.ones(samples)])
+    else:
+        sp = np.sin(qs[:, 0])
+        n = np.column_stack([np.cos(qs[:, 1]) * sp, np.sin(qs[:, 1]) * sp, np.cos(qs[:, 0])])
+        if np.any(np.abs(n[1:-1, 2]) > 1.0 - 1e-12):
+            return "the path passes the unisphere chart's pole (the rover centre)"
+    U = n[:, 0:1] - positions[None, :, 0] * n[:, 2:3]  # (samples, N)
+    W = n[:, 1:2] - positions[None, :, 1] * n[:, 2:3]
+    # A sample landing exactly on a frontier must not hide a crossing: compare the
+    # signs of W_i where they are non-zero.
+    sign = np.where(np.abs(W) < 1e-12, 0.0, np.sign(W))
+    for i in range(positions.shape[0]):
+        nz = sign[:, i][sign[:, i] != 0]
+        if nz.size and np.any(nz != nz[0]):
             return (
-                f"it lies across the frontier of wheel {int(crossed[0])} "
+                f"it lies across the frontier of wheel {i} "
                 "(that wheel would have to pass its ±90° stop)"
             )
-        s = angles_from_UW(U, W)
-        bad = np.flatnonzero((s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9))
-        if bad.size:
-            return f"the path takes wheel {int(bad[0])} outside its steering range"
-        side = np.where(W != 0.0, np.sign(W), side)
+    s = angles_from_UW(U, W)
+    bad = np.flatnonzero(
+        np.any((s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9), axis=0)
+    )
+    if bad.size:
+        return f"the path takes wheel {int(bad[0])} outside its steering range"
     return None
 
 

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -58,6 +58,26 @@ RUN_METADATA_NAME = "run"
 """Name of the metadata record holding the ``metadata`` passed to :class:`LogWriter`."""
 
 MESSAGE_ENCODING = "json"
+_DEFAULT_CHUNK_SIZE = 1024 * 1024  # mcap's default
+_FALLBACK_CHUNK_SIZE = 16 * 1024
+
+
+def _chunk_flush_kind() -> str | None:
+    """How this mcap version lets us close the current chunk.
+
+    mcap 1.6 has a public ``Writer.flush()`` (closes the chunk, writes it, flushes the
+    stream). Versions without it have the private, name-mangled
+    ``Writer.__finalize_chunk``; if neither exists the writer is given small chunks,
+    which bounds what a kill loses by size rather than by simulated time.
+    """
+    if callable(getattr(Writer, "flush", None)):
+        return "public"
+    if callable(getattr(Writer, "_Writer__finalize_chunk", None)):  # pragma: no cover
+        return "private"
+    return None  # pragma: no cover
+
+
+_CHUNK_FLUSH = _chunk_flush_kind()
 SCHEMA_ENCODING = "jsonschema"
 _MAGIC = b"\x89MCAP0\r\n"
 _INF = math.inf
@@ -371,11 +391,9 @@ def _schema_bytes(schema: Mapping[str, Any]) -> bytes:
 
 
 def _media_type(name: str) -> str:
-    return (
-        "application/yaml"
-        if name.lower().endswith((".yaml", ".yml"))
-        else ("application/octet-stream")
-    )
+    if name.lower().endswith((".yaml", ".yml")):
+        return "application/yaml"
+    return "application/octet-stream"
 
 
 def _check_str_dict(what: str, d: Mapping[str, str]) -> dict[str, str]:
@@ -446,9 +464,13 @@ class LogWriter:
         self._closed = False
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.part_path, "wb")  # noqa: SIM115 - closed in _finish
+        self._fh = open(self.part_path, "wb")  # closed in _finish
         try:
-            self._writer = Writer(self._fh, compression=CompressionType.NONE)
+            self._writer = Writer(
+                self._fh,
+                chunk_size=_DEFAULT_CHUNK_SIZE if _CHUNK_FLUSH else _FALLBACK_CHUNK_SIZE,
+                compression=CompressionType.NONE,
+            )
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(RUN_METADATA_NAME, run_meta)
             for name, data in atts:
@@ -460,34 +482,17 @@ class LogWriter:
             self._fh.close()
             self.part_path.unlink(missing_ok=True)
             raise
-        self._flush_chunk = self._find_chunk_flush()
 
     # ------------------------------------------------------------------ flushing
 
-    def _find_chunk_flush(self):
-        """Return a callable that closes the current chunk and writes it out.
-
-        mcap >= 1.3 has a public ``Writer.flush()``; older versions only have the
-        private, name-mangled ``__finalize_chunk``. If neither exists, chunks are kept
-        small instead (see ``_flush``), which bounds the loss by size, not time.
-        """
-        public = getattr(self._writer, "flush", None)
-        if callable(public):
-            return public
-        private = getattr(self._writer, "_Writer__finalize_chunk", None)
-        if callable(private):  # pragma: no cover - depends on the mcap version
-
-            def flush() -> None:
-                private()
-                self._fh.flush()
-
-            return flush
-        return None  # pragma: no cover
-
     def _flush(self) -> None:
-        if self._flush_chunk is not None:
-            self._flush_chunk()
-        else:  # pragma: no cover - fallback for an mcap without any chunk flush
+        """Close the current chunk, write it and flush the file to the OS."""
+        if _CHUNK_FLUSH == "public":
+            self._writer.flush()
+        elif _CHUNK_FLUSH == "private":  # mcap without a public flush()
+            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+            self._fh.flush()
+        else:  # pragma: no cover - no chunk flush at all: chunks are small instead
             self._fh.flush()
 
     # ------------------------------------------------------------------ API
@@ -710,8 +715,6 @@ def _read_linear(f: io.BufferedReader) -> tuple[_Raw, bool]:
     """Scan records from the start; return what was read and whether it was complete."""
     f.seek(0)
     raw = _Raw()
-    complete = False
-    footer_seen = False
     try:
         for record in StreamReader(f, validate_crcs=True).records:
             if isinstance(record, Message):
@@ -722,10 +725,9 @@ def _read_linear(f: io.BufferedReader) -> tuple[_Raw, bool]:
                 raw.metadata.append(record)
             elif isinstance(record, Attachment):
                 raw.attachments.append(record)
-            elif isinstance(record, Footer):
-                footer_seen = True
+        # StreamReader stops normally only after the footer and the closing magic.
         complete = True
-    except Exception:  # noqa: BLE001 - any error ends a truncated file; keep the prefix
+    except Exception:  # any error ends a truncated file: keep the prefix
         complete = False
     raw.messages.sort(key=lambda m: m.log_time)  # stable: file order within a time
     return raw, complete
@@ -789,7 +791,7 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         size = f.seek(0, io.SEEK_END)
         try:
             raw = _read_indexed(f, size)
-        except Exception:  # noqa: BLE001 - a damaged index: fall back to a scan
+        except Exception:  # a damaged index: fall back to a scan
             raw = None
         truncated = False
         if raw is None:

@@ -59,7 +59,7 @@ class ControllerGains:
     """Sample rate and gains of the nested P-controller (paper eq. 7-8, MATH.md §5).
 
     The defaults place both closed-loop poles of eq. 8 on the real axis inside the
-    unit circle at 5 Hz (z = 0.883 and 0.487), so the approach does not overshoot.
+    unit circle at 5 Hz (z = 0.743 and 0.377), so the approach does not overshoot.
 
     Attributes
     ----------
@@ -74,8 +74,8 @@ class ControllerGains:
     """
 
     rate_hz: float = 5.0
-    kv: float = 0.5
-    ka: float = 3.0
+    kv: float = 1.0
+    ka: float = 4.0
     repulsion: float = 0.5
 
     @property

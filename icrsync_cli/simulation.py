@@ -20,7 +20,7 @@ from .actuators import (
     rest_to_rest_time,
     step_actuators,
 )
-from .contact import drive_speeds_from_icr, icr_scale
+from .contact import drive_speeds_from_icr, icr_scale, integrate_pose, solve_contact
 from .controllers import ChartState, Controller, Measurement, Target
 from .model import Rover, Sequence
 
@@ -62,6 +62,14 @@ class StepRecord:
     infeasible : bool
         The controller found no ICR acceleration within every limit.
     active : (N,) ndarray of bool
+    events : tuple of int
+        Indices of the sequence events dispatched at the start of this period.
+    lateral, longitudinal : (N,) ndarray
+        Contact-MODEL wheel forces over the period, N (MATH.md §10).
+    twist : (3,) ndarray
+        Contact-model body twist ``(v_x, v_y, omega_z)``, m/s, m/s, rad/s.
+    pose : (3,) ndarray
+        Odometry ``(x, y, yaw)`` in the world (odom) frame at ``t_end``, m, m, rad.
     """
 
     t: float
@@ -80,6 +88,11 @@ class StepRecord:
     saturated: bool
     infeasible: bool
     active: np.ndarray
+    events: tuple[int, ...]
+    lateral: np.ndarray
+    longitudinal: np.ndarray
+    twist: np.ndarray
+    pose: np.ndarray
 
 
 @dataclass
@@ -153,10 +166,12 @@ def simulate(
     fit_n = target.n
     noise = rover.sensors
     completed = 0
+    pose = np.zeros(3)
     for k in range(periods):
         if should_stop is not None and should_stop():
             break
         t = k * T
+        fired = []
         while next_event < len(events) and events[next_event].t <= t + 1e-9:
             ev = events[next_event]
             target = event_target(ev.icr, ev.speed, ev.t)
@@ -165,6 +180,7 @@ def simulate(
             arrivals.append(
                 _Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits))
             )
+            fired.append(next_event)
             next_event += 1
 
         measured_angle = state.angle + noise.angle_noise * rng.standard_normal(N)
@@ -173,7 +189,7 @@ def simulate(
         command = controller.step(measurement)
 
         icr = command.icr
-        k_scale = icr_scale(icr, target.speed, sequence.mode)
+        k_scale = _safe_scale(icr, target.speed, sequence.mode)
         steer_for_drive = np.where(
             np.isfinite(measured_angle), measured_angle, kin.steering_angles_from_n(P, icr)
         )
@@ -183,6 +199,10 @@ def simulate(
         new_state = step_actuators(state, command.rate, limits, T)
         metrics.add_motion(state, new_state)
         state = new_state
+        # The drive speeds act on the wheels as they stand after the steering move.
+        contact = solve_contact(P, state.angle, drive, rover.contact)
+        pose = integrate_pose(pose, contact.twist, T)
+        metrics.add_contact(contact.lateral, contact.drive_effort)
 
         active = np.ones(N, dtype=bool)
         fit_n = kin.fit_icr(P, state.angle, n0=fit_n, iterations=8)
@@ -211,6 +231,11 @@ def simulate(
             saturated=saturated,
             infeasible=command.infeasible,
             active=active,
+            events=tuple(fired),
+            lateral=contact.lateral,
+            longitudinal=contact.longitudinal,
+            twist=contact.twist,
+            pose=pose,
         )
         if sink is not None:
             sink(record)
@@ -240,6 +265,19 @@ def simulate(
     return RunResult(summary=summary, periods=completed, records=records)
 
 
+def _safe_scale(n: np.ndarray, speed: float, mode: str) -> float:
+    """``icr_scale``, but 0 where the ICR gives the speed no meaning.
+
+    The centre does not translate about an Ackermann ICR at the centre, and a
+    point-turn ICR at infinity has no yaw rate; a fitted or planned ICR can pass
+    there for a period, and the rover then simply does not drive.
+    """
+    try:
+        return icr_scale(n, speed, mode)
+    except ValueError:
+        return 0.0
+
+
 def _arrived(state: ActuatorState, goal: np.ndarray) -> bool:
     return bool(
         np.all(np.abs(state.angle - goal) <= ARRIVAL_ANGLE)
@@ -261,11 +299,19 @@ class _Metrics:
         self.infeasible = 0
         self.rate_peak = 0.0
         self.accel_peak = 0.0
+        self.lateral_sum = 0.0
+        self.lateral_count = 0
+        self.effort = 0.0
 
     def add_motion(self, before: ActuatorState, after: ActuatorState) -> None:
         self.rate_peak = max(self.rate_peak, float(np.max(np.abs(after.rate))))
         accel = np.abs(after.rate - before.rate) / self.T
         self.accel_peak = max(self.accel_peak, float(np.max(accel)))
+
+    def add_contact(self, lateral: np.ndarray, effort: np.ndarray) -> None:
+        self.lateral_sum += float(np.sum(np.abs(lateral)))
+        self.lateral_count += lateral.size
+        self.effort += float(np.sum(effort)) * self.T
 
     def add_step(self, rmse: float, saturated: bool, infeasible: bool) -> None:
         self.rmse_sum += rmse
@@ -284,4 +330,8 @@ class _Metrics:
             },
             "commands_saturated": self.saturated,
             "plan_infeasible": self.infeasible,
+            "lateral_force_n": {
+                "mean": self.lateral_sum / self.lateral_count if self.lateral_count else 0.0
+            },
+            "drive_effort": self.effort,
         }

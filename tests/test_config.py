@@ -162,11 +162,6 @@ def rename(path: str, new: str) -> Mutator:
     return f
 
 
-def replace(value: Any) -> Mutator:
-    """Replace the whole document."""
-    return lambda doc, tmp: value
-
-
 def events(*evs: tuple[float, Any, float]) -> Mutator:
     """Replace the events with ``(t, icr, speed)`` rows."""
     return setv("events", [{"t": t, "icr": list(icr), "speed": s} for t, icr, s in evs])
@@ -534,7 +529,7 @@ CASES = [
         "pt",
         setv("events[1].icr", [1, "a"]),
         "events[1].icr",
-        "y: expected a number",
+        "y coordinate: expected a number",
     ),
     Case("icr-nan", "ack", setv("events[1].icr", [NAN, 0.7]), "events[1].icr", "x is NaN"),
     Case(
@@ -785,9 +780,9 @@ def test_defaults_applied() -> None:
     assert r.contact == ContactParams()
     assert r.faults == ()
     assert r.steering.min_angle == -math.pi / 2
-    d["controller"] = {"kv": 1.0}
+    d["controller"] = {"kv": 2.0}
     r = rover_from_dict(d, "<test>")
-    assert r.controller == ControllerGains(kv=1.0)
+    assert r.controller == ControllerGains(kv=2.0)
 
 
 def test_angle_limits_snap_to_half_pi() -> None:

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from icrsync_cli import __version__
+from icrsync_cli import __version__, logio
 from icrsync_cli.logio import (
     RUN_METADATA_NAME,
     SCHEMAS,
@@ -170,15 +170,20 @@ def test_round_trip(tmp_path):
     assert data.topics["/controller/status"][0]["iterations"] == 3
 
 
-def test_add_metadata_and_log_time_order(tmp_path):
+@pytest.mark.parametrize("finished", [True, False])
+def test_add_metadata_and_log_time_order(tmp_path, finished):
     path = tmp_path / "run.mcap"
-    with LogWriter(path, {}) as w:
-        w.write("/rover/pose", 2.0, {"t": 2.0, "x": 0.0, "y": 0.0, "yaw": 0.0})
-        w.write("/rover/pose", 1.0, {"t": 1.0, "x": 0.0, "y": 0.0, "yaw": 0.0})
+    with LogWriter(path, {}, flush_every_s=0.5) as w:
+        for t in (2.0, 1.0, 3.0, 0.5):  # out of order, across chunks
+            w.write("/rover/pose", t, {"t": t, "x": 0.0, "y": 0.0, "yaw": 0.0})
         w.add_metadata("result", {"rmse": "0.1"})
-    data = read_ok(path)
-    assert [m["t"] for m in data.topics["/rover/pose"]] == [1.0, 2.0]
-    assert data.log_times["/rover/pose"] == [1_000_000_000, 2_000_000_000]
+    if finished:
+        data = read_ok(path)
+    else:  # drop the closing magic: read by the linear scan
+        path.write_bytes(path.read_bytes()[:-1])
+        data, _ = read_truncated(path)
+    assert [m["t"] for m in data.topics["/rover/pose"]] == [0.5, 1.0, 2.0, 3.0]
+    assert data.log_times["/rover/pose"] == [5 * 10**8, 10**9, 2 * 10**9, 3 * 10**9]
     assert data.metadata == {RUN_METADATA_NAME: {}, "result": {"rmse": "0.1"}}
 
 
@@ -607,3 +612,63 @@ def test_times_falls_back_to_log_time():
         topics={"/a": [{"t": 1.5}, {}]}, log_times={"/a": [1_500_000_000, 2_250_000_000]}
     )
     np.testing.assert_array_equal(times(data, "/a"), [1.5, 2.25])
+
+
+def test_damaged_index_falls_back_to_a_complete_scan(tmp_path, long_log):
+    """A bad summary pointer in an otherwise complete file: all data, no warning."""
+    raw, full = long_log
+    footer_summary_start = len(raw) - 8 - 29 + 9  # magic 8, footer record 1 + 8 + 20
+    bad = bytearray(raw)
+    bad[footer_summary_start : footer_summary_start + 8] = (2**40).to_bytes(8, "little")
+    path = tmp_path / "bad-index.mcap"
+    path.write_bytes(bytes(bad))
+    data = read_ok(path)
+    assert not data.truncated
+    assert data.topics == full.topics
+    assert data.metadata == full.metadata
+
+
+@pytest.mark.parametrize("finished", [True, False])
+def test_corrupt_chunk_ends_the_scan(tmp_path, long_log, finished):
+    """A flipped byte fails the chunk CRC: the messages before that chunk are kept."""
+    raw, full = long_log
+    at = raw.index(b'"yaw":0.1', len(raw) // 2) + len(b'"yaw":0.')
+    bad = bytearray(raw if finished else raw[: int(len(raw) * 0.9)])
+    bad[at : at + 1] = b"2"
+    path = tmp_path / "corrupt.mcap"
+    path.write_bytes(bytes(bad))
+    data, _ = read_truncated(path)
+    count = _assert_prefix(data, full)
+    assert 0 < count < sum(len(m) for m in full.topics.values())
+    assert all(m["yaw"] == 0.1 for m in data.topics["/rover/pose"])
+
+
+def test_finished_file_is_read_through_the_index(tmp_path, long_log, monkeypatch):
+    raw, full = long_log
+    path = tmp_path / "run.mcap"
+    path.write_bytes(raw)
+
+    def no_scan(*args, **kwargs):
+        raise AssertionError("linear scan used for a finished file")
+
+    monkeypatch.setattr(logio, "StreamReader", no_scan)
+    assert read_ok(path).topics == full.topics
+
+
+def test_register_overrides_a_known_topic_for_one_writer(tmp_path):
+    path = tmp_path / "run.mcap"
+    with LogWriter(path, META) as w:
+        w.register("/sync", "custom.Sync", {"type": "object"})
+        w.write("/sync", 0.0, {"t": 0.0, "n": [0, 0, 1], "rmse": 0.0})
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert [s.name for s in summary.schemas.values()] == ["custom.Sync"]
+    assert SCHEMAS["/sync"][0] == "icrsync.Synchronization"
+
+
+def test_private_chunk_flush_fallback(tmp_path, monkeypatch):
+    """The fallback for an mcap without ``Writer.flush()`` also bounds the loss."""
+    monkeypatch.setattr(logio, "_CHUNK_FLUSH", "private")
+    snapshot = _write_and_snapshot(tmp_path, 64.3, 10.0)
+    data, _ = read_truncated(snapshot)
+    assert times(data, "/rover/pose").max() >= 64.3 - 10.0

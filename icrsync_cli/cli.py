@@ -1,0 +1,311 @@
+"""The ``icrsync`` command line. It parses, calls the library, and prints or writes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import traceback
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+
+from . import __version__
+
+EXIT_BAD_INPUT = 2
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+SHIPPED_SEQUENCES = ("sequences/point_turn.yaml", "sequences/ackermann.yaml")
+
+
+class _Stop:
+    """Set by SIGINT/SIGTERM; the run loop polls it and ends cleanly."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_SIGTERM if self.signum == signal.SIGTERM else EXIT_SIGINT
+
+
+@contextmanager
+def _graceful_stop():
+    stop = _Stop()
+
+    def handler(signum, frame):
+        stop.signum = signum
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _fail(message: str) -> None:
+    click.echo(f"icrsync: error: {message}", err=True)
+    sys.exit(EXIT_BAD_INPUT)
+
+
+@contextmanager
+def _user_errors(ctx: click.Context):
+    """Turn the project's own input errors into one line on stderr and exit 2."""
+    from .config import ConfigError
+
+    try:
+        yield
+    except ConfigError as err:
+        if ctx.obj and ctx.obj.get("debug"):
+            traceback.print_exc()
+        _fail(str(err))
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _attachments(*paths: Path | None) -> tuple[tuple[str, bytes], ...]:
+    out = []
+    for p in paths:
+        if p is not None:
+            out.append((Path(p).name, Path(p).read_bytes()))
+    return tuple(out)
+
+
+def _check_output_path(path: Path, option: str) -> None:
+    if path.exists() and path.is_dir():
+        _fail(f"{option} {path}: is a directory; give a file name")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="icrsync")
+@click.option("--debug", is_flag=True, help="Show tracebacks for errors.")
+@click.pass_context
+def main(ctx: click.Context, debug: bool) -> None:
+    """Steering synchronization experiments for rovers with steerable wheels.
+
+    Implements the synchronized method (sm) of the ExoMars breadboard paper and its
+    naive baseline (nm) on a simulated, acceleration-limited rover, and writes MCAP
+    logs that `icrsync plot` and Foxglove can open.
+
+    \b
+    Start with:
+      icrsync run sequences/point_turn.yaml
+      icrsync compare sm nm
+      icrsync plot runs/point_turn_sm.mcap
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["debug"] = debug
+
+
+CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (eq. 15)."
+
+
+@main.command()
+@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--rover", "rover_path", type=click.Path(path_type=Path),
+              help="Rover file; overrides the sequence's `rover:` key.")
+@click.option("--controller", type=click.Choice(["sm", "nm"]), default="sm",
+              show_default=True, help=CONTROLLER_HELP)
+@click.option("--saturation", type=click.Choice(["polygon", "paper"]), default=None,
+              help="sm only: polygon (default, MATH.md §4) or the paper's scale-after rule.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path),
+              help="MCAP log file [default: runs/<sequence name>_<controller>.mcap].")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="Seed of the sensor noise.")
+@click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write the summary metrics as JSON here.")
+@click.pass_context
+def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_path):
+    """Run SEQUENCE (a YAML event sequence) against one controller.
+
+    Writes an MCAP log and prints a short metrics table. Stop it with Ctrl-C or
+    SIGTERM: the log then holds every completed period.
+    """
+    from .config import load_sequence
+    from .experiment import NonFiniteError, RunRequest, default_log_path, execute, summary_json
+    from .reporting import run_table
+
+    with _user_errors(ctx):
+        seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
+    options = _controller_options(controller, saturation)
+    out = out or default_log_path(seq, controller)
+    _check_output_path(out, "--out")
+    if summary_path is not None:
+        _check_output_path(summary_path, "--summary")
+    request = RunRequest(
+        sequence=seq, rover=rover, controller=controller, seed=seed, options=options,
+        out=out, attachments=_attachments(sequence, resolved_rover),
+    )
+    with _graceful_stop() as stop:
+        try:
+            result = execute(request, should_stop=stop, extra_producers=_foxglove(rover))
+        except NonFiniteError as err:
+            _fail(f"{sequence}: {err}; the log up to that point is in {out}")
+    click.echo(run_table(result.summary))
+    click.echo(f"log: {out}")
+    if summary_path is not None:
+        _write_text_atomic(summary_path, summary_json(result.summary))
+        click.echo(f"summary: {summary_path}")
+    if stop():
+        click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)
+        sys.exit(stop.exit_code)
+
+
+def _controller_options(controller: str, saturation: str | None) -> dict:
+    if saturation is not None:
+        if controller != "sm":
+            _fail("--saturation applies to the sm controller only")
+        return {"saturation": saturation}
+    return {}
+
+
+def _foxglove(rover):
+    """Foxglove channels for every log, when the module is present."""
+    try:
+        from .foxglove_channels import producers
+    except ImportError:
+        return []
+    return producers(rover)
+
+
+@main.command()
+@click.argument("controllers", nargs=-1, required=True,
+                type=click.Choice(["sm", "nm"]))
+@click.option("--sequence", "sequences", multiple=True,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="Sequence file; repeat for several [default: both shipped Table I "
+                   "sequences].")
+@click.option("--rover", "rover_path", type=click.Path(path_type=Path),
+              help="Rover file for every sequence.")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("runs/compare"), show_default=True,
+              help="Where logs, summary.json and figures go.")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="First seed; repeats use seed, seed+1, ...")
+@click.option("--repeats", type=click.IntRange(1, 1000), default=1, show_default=True,
+              help="Seeds per cell; the table shows mean ± standard deviation.")
+@click.option("--no-figures", is_flag=True, help="Skip the comparison figures.")
+@click.pass_context
+def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_figures):
+    """Run CONTROLLERS side by side and print the paper's Table III, wider.
+
+    Example: icrsync compare sm nm
+    """
+    from .config import load_sequence
+    from .experiment import NonFiniteError, RunRequest, execute, summary_json
+    from .reporting import comparison_cells, comparison_table
+
+    sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
+    loaded = []
+    with _user_errors(ctx):
+        for path in sequences:
+            loaded.append((path, *load_sequence(path, rover_override=rover_path)))
+    names = [s.name for _, s, _, _ in loaded]
+    if len(set(names)) != len(names):
+        _fail(f"two sequences share a name ({', '.join(names)}); their logs would collide")
+    jobs = [
+        (path, seq, rover, rpath, ctrl, seed + r)
+        for path, seq, rover, rpath in loaded
+        for ctrl in dict.fromkeys(controllers)
+        for r in range(repeats)
+    ]
+    results: dict[tuple[str, str], list[dict]] = {}
+    logs: dict[str, list[Path]] = {}
+    with _graceful_stop() as stop, click.progressbar(
+        length=len(jobs), label="runs", file=sys.stderr, show_pos=True
+    ) as bar:
+        for path, seq, rover, rpath, ctrl, s in jobs:
+            if stop():
+                break
+            suffix = f"_seed{s}" if repeats > 1 else ""
+            out = out_dir / f"{seq.name}_{ctrl}{suffix}.mcap"
+            request = RunRequest(seq, rover, ctrl, s, {}, out, _attachments(path, rpath))
+            try:
+                result = execute(request, should_stop=stop, extra_producers=_foxglove(rover))
+            except NonFiniteError as err:
+                _fail(f"{path}: {err}")
+            results.setdefault((seq.name, ctrl), []).append(result.summary)
+            if s == seed:
+                logs.setdefault(seq.name, []).append(out)
+            bar.update(1)
+    cells = comparison_cells(results)
+    click.echo(comparison_table(cells))
+    _write_text_atomic(out_dir / "summary.json", summary_json({"cells": cells, "runs": [
+        s for v in results.values() for s in v]}))
+    if not no_figures and cells and not stop():
+        from .plotting import plot_comparison, plot_logs
+
+        written = plot_comparison(cells, out_dir)
+        for name, paths in logs.items():
+            written += plot_logs(paths, out_dir / name)
+        click.echo(f"figures: {len(written)} files in {out_dir}")
+    click.echo(f"logs and summary.json: {out_dir}")
+    if stop():
+        click.echo("icrsync: interrupted; finished logs are complete", err=True)
+        sys.exit(stop.exit_code)
+
+
+def _shipped(relative: str) -> Path:
+    """A shipped sequence: from the working directory, else from the source tree."""
+    here = Path(relative)
+    if here.exists():
+        return here
+    return Path(__file__).resolve().parent.parent / relative
+
+
+@main.command()
+@click.argument("logs", nargs=-1, required=True,
+                type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where the figures go [default: next to the first log, in <name>_figures/].")
+@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png",
+              show_default=True)
+@click.pass_context
+def plot(ctx, logs, out_dir, fmt):
+    """Draw the paper's figures (Figs. 5, 8, 9, 10, 11) from one or more LOGS.
+
+    Several logs are stacked the paper's way (first on top) or overlaid.
+    """
+    import warnings
+
+    from .logio import LogError, LogTruncatedWarning
+    from .plotting import PlotError, plot_logs
+
+    out_dir = out_dir or logs[0].with_name(logs[0].stem + "_figures")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogTruncatedWarning)
+        try:
+            written = plot_logs(list(logs), out_dir, fmt=fmt)
+        except (LogError, PlotError) as err:
+            _fail(str(err))
+    for w in caught:
+        if issubclass(w.category, LogTruncatedWarning):
+            click.echo(f"icrsync: warning: {w.message}", err=True)
+    for p in written:
+        click.echo(str(p))
+
+
+@main.command()
+@click.argument("kv", type=float)
+@click.argument("ka", type=float)
+@click.option("--rate-hz", type=float, default=5.0, show_default=True)
+def poles(kv, ka, rate_hz):
+    """Closed-loop poles of the nested P-controller (eq. 8) for gains KV and KA."""
+    from .controllers import closed_loop_poles
+
+    if not (kv > 0 and ka > 0 and rate_hz > 0):
+        _fail("KV, KA and --rate-hz must be > 0")
+    info = closed_loop_poles(kv, ka, 1.0 / rate_hz)
+    click.echo(json.dumps(info, indent=2))

@@ -1,0 +1,150 @@
+"""Run one experiment end to end: validated inputs → simulation → MCAP log + summary.
+
+Shared by ``icrsync run``, ``compare``, ``rerun`` and ``sweep``. The CLI parses and
+prints; this module wires the pure core to the log writer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .controllers import make_controller
+from .model import Rover, Sequence
+from .recording import MessageRecorder, run_metadata
+from .simulation import RunResult, simulate
+
+
+class NonFiniteError(RuntimeError):
+    """A period produced a non-finite value; the message names the time and quantity."""
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """Everything that determines a run.
+
+    Attributes
+    ----------
+    sequence, rover : Sequence, Rover
+        Validated inputs.
+    controller : str
+        ``sm`` or ``nm``.
+    seed : int
+        Seed of the run's only ``numpy.random.Generator``.
+    options : dict
+        Controller options (e.g. ``{"saturation": "paper"}`` for ``sm``).
+    out : Path or None
+        Log file; None writes no log.
+    attachments : tuple of (str, bytes)
+        Input files to embed in the log, by base name.
+    """
+
+    sequence: Sequence
+    rover: Rover
+    controller: str
+    seed: int = 0
+    options: dict = field(default_factory=dict)
+    out: Path | None = None
+    attachments: tuple[tuple[str, bytes], ...] = ()
+
+
+def default_log_path(sequence: Sequence, controller: str, directory: Path = Path("runs")) -> Path:
+    """``runs/<sequence name>_<controller>.mcap``."""
+    return directory / f"{sequence.name}_{controller}.mcap"
+
+
+def _check_finite(rec) -> None:
+    for name in ("actual_angle", "actual_rate", "command_rate", "drive_speed", "pose"):
+        value = getattr(rec, name)
+        if not np.all(np.isfinite(value)):
+            raise NonFiniteError(
+                f"t = {rec.t:.3f} s: {name.replace('_', ' ')} became non-finite "
+                f"({np.asarray(value).tolist()})"
+            )
+    if not math.isfinite(rec.rmse):
+        raise NonFiniteError(f"t = {rec.t:.3f} s: steering RMSE became non-finite")
+
+
+def execute(
+    request: RunRequest,
+    should_stop: Callable[[], bool] | None = None,
+    on_period: Callable[[int, int], None] | None = None,
+    extra_producers: list | None = None,
+) -> RunResult:
+    """Simulate ``request`` and write its log.
+
+    The log goes to ``<out>.part`` while running and is renamed when finished, also
+    when the run is stopped early (``should_stop``) or fails: a finished log of
+    every completed period is always left under ``out``.
+
+    Parameters
+    ----------
+    request : RunRequest
+    should_stop : callable, optional
+        Polled every period (signal handling lives in the CLI).
+    on_period : callable, optional
+        ``on_period(done, total)`` progress callback.
+    extra_producers : list, optional
+        Extra message producers for the recorder (e.g. Foxglove channels).
+
+    Returns
+    -------
+    RunResult
+        Its ``summary`` has ``interrupted`` set when the run stopped early.
+    """
+    rover, sequence = request.rover, request.sequence
+    controller = make_controller(request.controller, rover, sequence.mode, **request.options)
+    rng = np.random.default_rng(request.seed)
+    total = int(round(sequence.duration / rover.controller.T))
+
+    def run(sink):
+        done = [0]
+
+        def step_sink(rec):
+            _check_finite(rec)
+            if sink is not None:
+                sink(rec)
+            done[0] += 1
+            if on_period is not None:
+                on_period(done[0], total)
+
+        return simulate(rover, sequence, controller, rng, sink=step_sink, should_stop=should_stop)
+
+    if request.out is None:
+        result = run(None)
+    else:
+        from .logio import LogWriter  # the core path without a log needs no mcap
+
+        meta = run_metadata(rover, sequence, request.controller, request.seed, request.options)
+        with LogWriter(request.out, meta, attachments=request.attachments) as log:
+            producers = list(extra_producers or [])
+            result = run(MessageRecorder(log.write, sequence, extra=producers))
+    result.summary["seed"] = request.seed
+    result.summary["controller_options"] = dict(request.options)
+    result.summary["interrupted"] = result.periods < total
+    return result
+
+
+def summary_json(summary: dict) -> str:
+    """Deterministic JSON text of a summary (sorted keys, no NaN tokens)."""
+    return json.dumps(_jsonable(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if dataclasses.is_dataclass(obj):
+        return _jsonable(dataclasses.asdict(obj))
+    return obj

@@ -1,0 +1,837 @@
+"""Figures of run logs and comparisons (the only module that imports matplotlib).
+
+matplotlib is imported lazily, inside the functions, with the non-interactive
+``Agg`` backend; figures are built as :class:`matplotlib.figure.Figure` objects (no
+pyplot state), so nothing leaks between calls. Output is deterministic: the files
+carry no creation date or software version, and SVG ids are salted with a constant.
+
+:func:`plot_logs` reproduces the paper's result figures from one or more logs:
+
+============================  ==============================================
+file                          content
+============================  ==============================================
+``steering_angles.<fmt>``     Fig. 10: steering angle per wheel vs time, deg
+``steering_rmse.<fmt>``       Fig. 9: steering RMSE vs time, deg
+``lateral_forces.<fmt>``      Fig. 8: \\|lateral force\\| per wheel, N (contact model)
+``icr_path.<fmt>``            Fig. 11: ICR path over the chassis, m
+``potential_field.<fmt>``     Fig. 5: point-turn potential field, m
+============================  ==============================================
+
+Time series get one row per log (first log on top, as the paper shows SM above
+NM), sharing the time axis; the ICR path overlays all logs; the potential field
+uses the first log. :func:`plot_comparison` draws grouped bar charts of a
+comparison's cells.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FIGURES", "COMPARISON_FIGURES", "PlotError", "plot_comparison", "plot_logs"]
+
+FIGURES = ("steering_angles", "steering_rmse", "lateral_forces", "icr_path", "potential_field")
+"""Stems of the files written by :func:`plot_logs`, in order."""
+
+COMPARISON_FIGURES = ("compare_rmse", "compare_lateral_force", "compare_drive_effort")
+"""Stems of the files written by :func:`plot_comparison`, in order."""
+
+FORMATS = ("png", "svg", "pdf")
+
+_ROW_SIZE = (8.0, 4.5)  # in, per subplot row
+_VIEW_LIMIT = 3.0  # m, half-size of the largest ICR view box
+_MARKER_STEP = 2.0  # s, ICR path markers at equal time increments
+_DEFAULT_FIELD_TARGET = (1.0, 0.3)  # m, potential-field target for a non-point-turn log
+_CONTROLLER_NAMES = {"sm": "SM (synchronized)", "nm": "NM (naive)"}
+_PATH_COLORS = ("C0", "C1", "C4", "C3", "C5", "C6", "C7", "C8", "C9")  # no C2: green = target
+_RUN_METADATA = ("icrsync.run", "run")
+_POINT_TURN = "point_turn"
+
+
+class PlotError(Exception):
+    """A log or comparison that cannot be plotted (one-line message)."""
+
+
+# --------------------------------------------------------------------------- matplotlib
+
+
+def _mpl():
+    """Import matplotlib with the Agg backend; return ``(matplotlib, Figure)``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    return matplotlib, Figure
+
+
+def _rc() -> dict[str, Any]:
+    return {
+        "svg.hashsalt": "icrsync",
+        "svg.fonttype": "path",
+        "pdf.compression": 6,
+        "font.size": 10,
+        "axes.titlesize": 11,
+        "legend.fontsize": 9,
+        "axes.grid": True,
+        "grid.alpha": 0.3,
+    }
+
+
+def _save_metadata(fmt: str) -> dict[str, Any] | None:
+    if fmt == "png":
+        return {"Software": None}
+    if fmt == "svg":
+        return {"Date": None, "Creator": None}
+    if fmt == "pdf":
+        return {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None}
+    return None
+
+
+def _check_format(fmt: str) -> str:
+    fmt = str(fmt).lower().lstrip(".")
+    if fmt not in FORMATS:
+        raise PlotError(f"unsupported figure format {fmt!r}; use one of {', '.join(FORMATS)}")
+    return fmt
+
+
+def _save(fig, out_dir: Path, stem: str, fmt: str, dpi: int) -> Path:
+    path = out_dir / f"{stem}.{fmt}"
+    fig.savefig(path, format=fmt, dpi=dpi, metadata=_save_metadata(fmt))
+    return path
+
+
+# --------------------------------------------------------------------------- log decoding
+
+
+def _num(v: Any) -> float:
+    """A JSON value as a float: None -> NaN, ``"inf"``/``"-inf"`` strings accepted."""
+    if v is None or isinstance(v, bool):
+        return math.nan
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, str):
+        try:
+            return float(v.strip())
+        except ValueError:
+            return math.nan
+    return math.nan
+
+
+def _rows(msgs: Sequence[Mapping[str, Any]], key: str, width: int) -> np.ndarray:
+    """Per-wheel field of every message as an (M, width) float array, NaN-padded."""
+    out = np.full((len(msgs), width), np.nan)
+    for i, m in enumerate(msgs):
+        vals = m.get(key)
+        if isinstance(vals, (list, tuple)):
+            for j, v in enumerate(vals[:width]):
+                out[i, j] = _num(v)
+    return out
+
+
+def _times(msgs: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    return np.array([_num(m.get("t")) for m in msgs], dtype=float)
+
+
+def _scalars(msgs: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    return np.array([_num(m.get(key)) for m in msgs], dtype=float)
+
+
+def _xy_from_n(n: Any) -> tuple[float, float]:
+    """Cartesian ICR of a homogeneous ``n``; ``(nan, nan)`` at (or near) infinity."""
+    if not isinstance(n, (list, tuple)) or len(n) != 3:
+        return math.nan, math.nan
+    a = np.array([_num(v) for v in n])
+    norm = float(np.linalg.norm(a))
+    if not np.all(np.isfinite(a)) or norm == 0.0 or abs(a[2]) <= 1e-9 * norm:
+        return math.nan, math.nan
+    return float(a[0] / a[2]), float(a[1] / a[2])
+
+
+def _msg_xy(m: Mapping[str, Any]) -> tuple[float, float]:
+    """ICR of a message with ``x``, ``y`` (null at infinity) and/or ``n``."""
+    x, y = _num(m.get("x")), _num(m.get("y"))
+    if math.isfinite(x) and math.isfinite(y):
+        return x, y
+    if m.get("x") is None and m.get("y") is None and "n" in m:
+        return _xy_from_n(m.get("n"))
+    return math.nan, math.nan
+
+
+def _json(meta: Mapping[str, str], key: str) -> Any:
+    raw = meta.get(key)
+    if not isinstance(raw, str):
+        return None
+    try:
+        return json.loads(raw)
+    except ValueError:
+        return None
+
+
+class _Run:
+    """The parts of one log that the figures use."""
+
+    def __init__(self, path: Path, data: Any) -> None:
+        self.path = path
+        self.truncated = bool(getattr(data, "truncated", False))
+        topics: Mapping[str, list] = getattr(data, "topics", {}) or {}
+        metadata: Mapping[str, Mapping[str, str]] = getattr(data, "metadata", {}) or {}
+        meta: Mapping[str, str] = {}
+        for name in _RUN_METADATA:
+            if name in metadata:
+                meta = metadata[name]
+                break
+        else:
+            meta = next((m for m in metadata.values() if "controller" in m), {})
+
+        actual = topics.get("/steering/actual") or []
+        if not actual:
+            raise PlotError(f"{path}: no /steering/actual messages; cannot plot steering angles")
+        width = max(
+            (len(m["angle"]) for m in actual if isinstance(m.get("angle"), list)), default=0
+        )
+        if width == 0:
+            raise PlotError(f"{path}: /steering/actual has no 'angle' arrays")
+
+        rover = _json(meta, "rover") or {}
+        rover_wheels = rover.get("wheels") if isinstance(rover, dict) else None
+        names = _json(meta, "wheels")
+        if not (isinstance(names, list) and len(names) == width):
+            names = None
+            if isinstance(rover_wheels, list) and len(rover_wheels) == width:
+                names = [w.get("name") if isinstance(w, dict) else None for w in rover_wheels]
+        if names is None or any(not isinstance(n, str) for n in names):
+            names = [f"W{i + 1}" for i in range(width)]
+        self.wheels: list[str] = list(names)
+
+        self.positions: np.ndarray | None = None
+        if isinstance(rover_wheels, list) and len(rover_wheels) == width:
+            pos = np.array(
+                [
+                    [_num(w.get("x")), _num(w.get("y"))] if isinstance(w, dict) else [np.nan] * 2
+                    for w in rover_wheels
+                ]
+            )
+            if np.all(np.isfinite(pos)):
+                self.positions = pos
+
+        controller = rover.get("controller") if isinstance(rover, dict) else None
+        eps = _num(controller.get("repulsion")) if isinstance(controller, dict) else math.nan
+        self.repulsion = eps if math.isfinite(eps) else None
+
+        self.controller = str(meta.get("controller") or "").strip()
+        seq = _json(meta, "sequence")
+        self.sequence: dict = seq if isinstance(seq, dict) else {}
+        self.sequence_name = str(self.sequence.get("name") or meta.get("sequence_name") or "")
+
+        self.t_angle = _times(actual)
+        self.angle = _rows(actual, "angle", width)
+
+        sync = topics.get("/sync") or []
+        self.t_sync = _times(sync)
+        self.rmse = _scalars(sync, "rmse")
+        self.sync_xy = np.array([_xy_from_n(m.get("n")) for m in sync]).reshape(-1, 2)
+        plan = topics.get("/icr/plan") or []
+        self.t_plan = _times(plan)
+        self.plan_xy = np.array([_msg_xy(m) for m in plan]).reshape(-1, 2)
+
+        forces = topics.get("/contact/forces") or []
+        self.t_force = _times(forces)
+        self.lateral = np.abs(_rows(forces, "lateral", width))
+
+        events = topics.get("/events") or []
+        seq_events = self.sequence.get("events")
+        seq_events = seq_events if isinstance(seq_events, list) else []
+        seq_events = [e for e in seq_events if isinstance(e, dict)]
+        if events:
+            self.t_events = _times(events)
+            self.targets = np.array([_msg_xy(m) for m in events]).reshape(-1, 2)
+            modes = [str(m.get("mode") or "") for m in events]
+        else:
+            self.t_events = _times(seq_events)
+            self.targets = np.array([_seq_icr(e) for e in seq_events]).reshape(-1, 2)
+            modes = [""] * len(seq_events)
+        if not self.targets.size:
+            target_msgs = topics.get("/icr/target") or []
+            self.targets = np.array([_msg_xy(m) for m in target_msgs]).reshape(-1, 2)
+            modes = [""] * len(self.targets)
+        self.t_events = self.t_events[np.isfinite(self.t_events)]
+        seq_mode = str(self.sequence.get("mode") or "")
+        self.mode = seq_mode or next((m for m in modes if m), "")
+        self.target_modes = [m or seq_mode for m in modes]
+
+    # ------------------------------------------------------------------ labels
+
+    @property
+    def label(self) -> str:
+        """Controller name for a title or legend (the file name when unknown)."""
+        c = self.controller
+        return _CONTROLLER_NAMES.get(c.lower(), c) if c else self.path.stem
+
+    @property
+    def title(self) -> str:
+        parts = [self.label]
+        if self.sequence_name:
+            parts.append(self.sequence_name)
+        if self.truncated:
+            parts.append("truncated log")
+        return " · ".join(parts)
+
+    @property
+    def t_end(self) -> float:
+        ts = [a[np.isfinite(a)] for a in (self.t_angle, self.t_sync, self.t_force)]
+        return max((float(a.max()) for a in ts if a.size), default=0.0)
+
+    def icr_path(self) -> tuple[np.ndarray, np.ndarray, str]:
+        """``(t, xy, source)`` of the ICR path: /sync, or /icr/plan without /sync."""
+        if len(self.t_sync):
+            return self.t_sync, self.sync_xy, "/sync (ICR fitted to actual angles)"
+        if len(self.t_plan):
+            return self.t_plan, self.plan_xy, "/icr/plan"
+        return np.empty(0), np.empty((0, 2)), ""
+
+    def field_target(self) -> tuple[np.ndarray, bool]:
+        """First point-turn target off the origin; ``(target, found)``."""
+        if self.mode == _POINT_TURN or _POINT_TURN in self.target_modes:
+            for (x, y), m in zip(self.targets, self.target_modes, strict=False):
+                if m in ("", _POINT_TURN) and np.isfinite([x, y]).all() and math.hypot(x, y) > 1e-6:
+                    return np.array([x, y]), True
+        return np.array(_DEFAULT_FIELD_TARGET), False
+
+
+def _seq_icr(e: Mapping[str, Any]) -> tuple[float, float]:
+    icr = e.get("icr")
+    if isinstance(icr, (list, tuple)) and len(icr) == 2:
+        x, y = _num(icr[0]), _num(icr[1])
+        if math.isfinite(x) and math.isfinite(y):
+            return x, y
+    return math.nan, math.nan
+
+
+def _load(path: Path) -> _Run:
+    from icrsync_cli.logio import LogError, LogTruncatedWarning, read_log
+
+    path = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LogTruncatedWarning)
+            data = read_log(path)
+    except FileNotFoundError as e:
+        raise PlotError(f"{path}: no such log file") from e
+    except LogError as e:
+        raise PlotError(str(e).splitlines()[0]) from e
+    except OSError as e:
+        raise PlotError(f"{path}: cannot read log: {e.strerror or e}") from e
+    return _Run(path, data)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _event_lines(ax, run: _Run) -> None:
+    for i, t in enumerate(run.t_events):
+        ax.axvline(t, color="k", lw=0.8, alpha=0.7, zorder=1, label="event" if i == 0 else None)
+
+
+def _note(ax, text: str) -> None:
+    ax.text(
+        0.5,
+        0.5,
+        text,
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        fontsize=11,
+        color="0.3",
+        bbox={"boxstyle": "round", "fc": "0.95", "ec": "0.7"},
+    )
+    ax.set_yticks([])
+
+
+def _wheel_colors(n: int) -> list:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _legend_right(ax) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+
+
+def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str):
+    fig = Figure(figsize=(_ROW_SIZE[0], _ROW_SIZE[1] * len(runs)), layout="constrained")
+    axes = fig.subplots(len(runs), 1, sharex=True, squeeze=False)[:, 0]
+    t_end = max(r.t_end for r in runs)
+    for ax, run in zip(axes, runs, strict=True):
+        draw(ax, run)
+        ax.set_title(run.title)
+        ax.set_ylabel(ylabel)
+        _legend_right(ax)
+    axes[-1].set_xlabel("time (s)")
+    if t_end > 0:
+        axes[-1].set_xlim(0.0, t_end)
+    fig.suptitle(title, fontsize=12)
+    return fig
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _fig_angles(runs: list[_Run], Figure):
+    def draw(ax, run: _Run) -> None:
+        _event_lines(ax, run)
+        for j, (name, c) in enumerate(zip(run.wheels, _wheel_colors(len(run.wheels)), strict=True)):
+            ax.plot(run.t_angle, np.degrees(run.angle[:, j]), color=c, lw=1.4, label=name)
+
+    return _time_series(
+        runs, Figure, draw, "Steering angles (paper Fig. 10)", "steering angle (deg)"
+    )
+
+
+def _fig_rmse(runs: list[_Run], Figure):
+    def draw(ax, run: _Run) -> None:
+        ok = np.isfinite(run.t_sync) & np.isfinite(run.rmse)
+        if not ok.any():
+            _event_lines(ax, run)
+            _note(ax, "no /sync data in this log")
+            return
+        _event_lines(ax, run)
+        deg = np.degrees(run.rmse[ok])
+        ax.plot(run.t_sync[ok], deg, color="C3", lw=1.4, label="RMSE")
+        ax.set_ylim(bottom=0.0, top=max(1e-3, float(deg.max())) * 1.1)
+        ax.text(
+            0.99,
+            0.95,
+            f"mean {deg.mean():.2f}°, max {deg.max():.2f}°",
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            bbox={"boxstyle": "round", "fc": "white", "ec": "0.7", "alpha": 0.9},
+        )
+
+    return _time_series(
+        runs, Figure, draw, "Steering synchronization error (paper Fig. 9)", "steering RMSE (deg)"
+    )
+
+
+def _fig_lateral(runs: list[_Run], Figure):
+    def draw(ax, run: _Run) -> None:
+        _event_lines(ax, run)
+        ok = np.isfinite(run.t_force)
+        if not ok.any():
+            _note(ax, "no contact-model data in this log")
+            return
+        lat = run.lateral[ok]
+        for j, (name, c) in enumerate(zip(run.wheels, _wheel_colors(len(run.wheels)), strict=True)):
+            ax.plot(run.t_force[ok], lat[:, j], color=c, lw=1.2, label=name)
+        ax.set_ylim(bottom=0.0)
+        if np.isfinite(lat).any():
+            ax.text(
+                0.99,
+                0.95,
+                f"mean |F_lat| {np.nanmean(lat):.3g} N",
+                transform=ax.transAxes,
+                ha="right",
+                va="top",
+                bbox={"boxstyle": "round", "fc": "white", "ec": "0.7", "alpha": 0.9},
+            )
+
+    return _time_series(
+        runs,
+        Figure,
+        draw,
+        "Lateral wheel forces, contact model — modelled, not measured (cf. paper Fig. 8)",
+        "|lateral force| (N), contact model",
+    )
+
+
+def _chassis(ax, run: _Run, label_wheels: bool = True) -> np.ndarray:
+    """Draw the chassis and wheels; return the wheel positions (N, 2), m."""
+    from matplotlib.patches import Rectangle
+
+    pos = run.positions
+    if pos is None:
+        return np.empty((0, 2))
+    (x0, y0), (x1, y1) = pos.min(axis=0), pos.max(axis=0)
+    ax.add_patch(
+        Rectangle((x0, y0), x1 - x0, y1 - y0, fc="0.8", ec="0.5", lw=1.0, zorder=0, label="chassis")
+    )
+    ax.plot(pos[:, 0], pos[:, 1], "s", color="0.25", ms=7, zorder=3, label="wheels")
+    if label_wheels:
+        for (x, y), name in zip(pos, run.wheels, strict=True):
+            ax.annotate(
+                name,
+                (x, y),
+                xytext=(0, 9 if y >= 0 else -9),
+                textcoords="offset points",
+                ha="center",
+                va="bottom" if y >= 0 else "top",
+                fontsize=9,
+                color="0.15",
+                zorder=4,
+            )
+    return pos
+
+
+def _clip(xy: np.ndarray, half: float) -> np.ndarray:
+    """Points outside the view box (or at infinity) become NaN, breaking the line."""
+    out = np.array(xy, dtype=float).reshape(-1, 2)
+    bad = ~np.all(np.isfinite(out), axis=1) | np.any(np.abs(out) > half, axis=1)
+    out[bad] = np.nan
+    return out
+
+
+def _view_half(points: list[np.ndarray], floor: float) -> float:
+    """Half-size of a square view box that shows the given points, capped at 3 m."""
+    half = floor
+    for p in points:
+        p = np.asarray(p, dtype=float).reshape(-1, 2)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        p = p[np.all(np.abs(p) <= _VIEW_LIMIT, axis=1)]
+        if p.size:
+            half = max(half, float(np.abs(p).max()) * 1.1 + 0.1)
+    return min(half, _VIEW_LIMIT)
+
+
+def _fig_icr(runs: list[_Run], Figure):
+    fig = Figure(figsize=(8.0, 7.0), layout="constrained")
+    ax = fig.add_subplot()
+    base = next((r for r in runs if r.positions is not None), runs[0])
+    pos = _chassis(ax, base)
+    paths = [r.icr_path() for r in runs]
+    targets = np.vstack([r.targets for r in runs]) if runs else np.empty((0, 2))
+    floor = float(np.abs(pos).max()) * 1.3 if pos.size else 1.0
+    half = _view_half([p[1] for p in paths] + [targets], floor)
+
+    sources = set()
+    any_path = False
+    for k, (run, (t, xy, source)) in enumerate(zip(runs, paths, strict=True)):
+        color = _PATH_COLORS[k % len(_PATH_COLORS)]
+        if not len(t):
+            continue
+        sources.add(source)
+        clipped = _clip(xy, half)
+        if np.isfinite(clipped).any():
+            any_path = True
+        ax.plot(clipped[:, 0], clipped[:, 1], "-", color=color, lw=1.6, label=run.label, zorder=2)
+        marks = _time_marks(t, _MARKER_STEP)
+        mxy = clipped[marks]
+        ax.plot(
+            mxy[:, 0],
+            mxy[:, 1],
+            "o",
+            ms=4,
+            mfc="white",
+            mec=color,
+            zorder=3,
+            label=f"{run.label}: every {_MARKER_STEP:g} s",
+        )
+    tgt = _clip(targets, half)
+    tgt = tgt[np.all(np.isfinite(tgt), axis=1)]
+    if tgt.size:
+        tgt = np.unique(np.round(tgt, 9), axis=0)
+        ax.plot(
+            tgt[:, 0],
+            tgt[:, 1],
+            "o",
+            color="tab:green",
+            ms=9,
+            mec="darkgreen",
+            zorder=5,
+            label="target ICR",
+        )
+    if not any_path:
+        ax.text(
+            0.5,
+            0.1,
+            "no finite ICR inside the view (no /sync or /icr/plan data)"
+            if not sources
+            else "ICR outside the view or at infinity throughout",
+            transform=ax.transAxes,
+            ha="center",
+            color="0.3",
+            bbox={"boxstyle": "round", "fc": "0.95", "ec": "0.7"},
+        )
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("ICR x, body frame (m), forward")
+    ax.set_ylabel("ICR y, body frame (m), left")
+    src = ", ".join(sorted(sources)) or "no ICR data"
+    ax.set_title(
+        f"ICR path (paper Fig. 11)\nfrom {src}; points at infinity or beyond ±{half:.2g} m clipped",
+        fontsize=10,
+    )
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    return fig
+
+
+def _time_marks(t: np.ndarray, step: float) -> np.ndarray:
+    """Indices of the first sample at or after every multiple of ``step`` (t sorted)."""
+    t = np.asarray(t, dtype=float)
+    good = np.flatnonzero(np.isfinite(t))
+    if not good.size:
+        return np.zeros(0, dtype=int)
+    tg = t[good]
+    ticks = np.arange(math.ceil(tg[0] / step - 1e-9) * step, tg[-1] + 1e-9, step)
+    idx = np.searchsorted(tg, ticks - 1e-9)
+    return np.unique(good[idx[idx < len(tg)]])
+
+
+def _fig_field(run: _Run, Figure):
+    import matplotlib
+    from matplotlib.colors import Normalize
+
+    from icrsync_cli.controllers import potential_field
+
+    target, found = run.field_target()
+    eps = run.repulsion if run.repulsion is not None else 0.5
+    ref = float(np.hypot(*target))
+
+    fig = Figure(figsize=(8.0, 6.0), layout="constrained")
+    ax = fig.add_subplot()
+    pos = _chassis(ax, run)
+    if pos.size:
+        hx = max(float(np.abs(pos[:, 0]).max()), abs(float(target[0]))) * 1.35
+        hy = max(float(np.abs(pos[:, 1]).max()), abs(float(target[1]))) * 1.35
+    else:
+        hx = max(1.0, abs(float(target[0])) * 1.35)
+        hy = max(0.8, abs(float(target[1])) * 1.35)
+    xs = np.linspace(-hx, hx, 25)
+    ys = np.linspace(-hy, hy, 17)
+    X, Y = np.meshgrid(xs, ys)
+    q = np.stack([X, Y], axis=-1)
+    f = potential_field(q, target, eps, ref)
+    mag = np.hypot(f[..., 0], f[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        U = np.where(mag > 0, f[..., 0] / mag, 0.0)
+        V = np.where(mag > 0, f[..., 1] / mag, 0.0)
+    cmap = matplotlib.colormaps["magma_r"]
+    norm = Normalize(vmin=0.0, vmax=float(mag.max()) or 1.0)
+    step = min(xs[1] - xs[0], ys[1] - ys[0])
+    quiv = ax.quiver(
+        X,
+        Y,
+        U * step * 0.8,
+        V * step * 0.8,
+        mag,
+        cmap=cmap,
+        norm=norm,
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        width=0.003,
+        pivot="mid",
+        zorder=2,
+    )
+    fig.colorbar(quiv, ax=ax, label="|force| (m)", shrink=0.85)
+    ax.plot(
+        target[0],
+        target[1],
+        "o",
+        color="tab:green",
+        ms=11,
+        mec="darkgreen",
+        zorder=5,
+        label="target ICR",
+    )
+    ax.set_xlim(-hx, hx)
+    ax.set_ylim(-hy, hy)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("ICR x, body frame (m), forward")
+    ax.set_ylabel("ICR y, body frame (m), left")
+    where = "first point-turn target" if found else "default target (log is not a point turn)"
+    ax.set_title(
+        f"Point-turn potential field (paper Fig. 5)\n{where} ({target[0]:.2f}, {target[1]:.2f}) m, "
+        f"ε = {eps:g}; arrows: direction, colour: magnitude",
+        fontsize=10,
+    )
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    return fig
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def plot_logs(paths: Sequence[Path], out_dir: Path, fmt: str = "png", dpi: int = 150) -> list[Path]:
+    """Write the paper's result figures for one or more run logs.
+
+    Parameters
+    ----------
+    paths : sequence of Path
+        MCAP run logs. With several, the time series get one row per log (first log
+        on top) and the ICR path overlays them; the potential field uses the first.
+    out_dir : Path
+        Output directory, created if missing.
+    fmt : str
+        ``png``, ``svg`` or ``pdf``.
+    dpi : int
+        Resolution (png) and rasterisation resolution.
+
+    Returns
+    -------
+    list of Path
+        The five files, in the order of :data:`FIGURES`.
+
+    Raises
+    ------
+    PlotError
+        No logs, an unreadable log, a log without ``/steering/actual``, or a bad
+        format.
+    """
+    fmt = _check_format(fmt)
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise PlotError("no logs to plot")
+    runs = [_load(p) for p in paths]
+    matplotlib, Figure = _mpl()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    builders = {
+        "steering_angles": lambda: _fig_angles(runs, Figure),
+        "steering_rmse": lambda: _fig_rmse(runs, Figure),
+        "lateral_forces": lambda: _fig_lateral(runs, Figure),
+        "icr_path": lambda: _fig_icr(runs, Figure),
+        "potential_field": lambda: _fig_field(runs[0], Figure),
+    }
+    written = []
+    with matplotlib.rc_context(_rc()):
+        for stem in FIGURES:
+            fig = builders[stem]()
+            written.append(_save(fig, out_dir, stem, fmt, dpi))
+    return written
+
+
+def _cell_value(cell: Mapping[str, Any], key: str) -> float:
+    v = cell.get(key)
+    return _num(v)
+
+
+def _bars(ax, seqs: list[str], ctrls: list[str], values: dict, ylabel: str, title: str) -> None:
+    n = max(len(ctrls), 1)
+    width = 0.8 / n
+    x = np.arange(len(seqs), dtype=float)
+    for k, c in enumerate(ctrls):
+        means, singles = [], []
+        for s in seqs:
+            vals = [v for v in values.get((s, c), []) if math.isfinite(v)]
+            means.append(float(np.mean(vals)) if vals else math.nan)
+            singles.append(vals)
+        xk = x - 0.4 + width * (k + 0.5)
+        label = _CONTROLLER_NAMES.get(c.lower(), c)
+        bars = ax.bar(xk, np.nan_to_num(means), width * 0.92, label=label, color=f"C{k}")
+        ax.bar_label(
+            bars,
+            labels=["n/a" if not math.isfinite(m) else f"{m:.3g}" for m in means],
+            fontsize=8,
+            padding=2,
+        )
+        for xi, vals in zip(xk, singles, strict=True):
+            if len(vals) > 1:
+                ax.plot([xi] * len(vals), vals, "k.", ms=4, zorder=3)
+    ax.set_xticks(x, seqs)
+    ax.set_xlabel("sequence")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.set_ylim(bottom=0.0)
+    ax.margins(y=0.15)
+    ax.grid(axis="x", visible=False)
+    ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+
+
+def plot_comparison(
+    cells: Sequence[Mapping[str, Any]], out_dir: Path, fmt: str = "png", dpi: int = 150
+) -> list[Path]:
+    """Write grouped bar charts of a comparison, one bar per controller per sequence.
+
+    Parameters
+    ----------
+    cells : sequence of dict
+        Each with ``sequence``, ``controller``, ``rmse_mean_deg``, ``rmse_max_deg``,
+        ``lateral_force_mean_n`` and ``drive_effort`` (both from the contact model),
+        ``arrival_ratio_mean`` (may be None) and ``commands_saturated``. Several
+        cells for the same (sequence, controller) are averaged, and shown as dots.
+    out_dir : Path
+        Output directory, created if missing.
+    fmt : str
+        ``png``, ``svg`` or ``pdf``.
+    dpi : int
+        Resolution.
+
+    Returns
+    -------
+    list of Path
+        The files, in the order of :data:`COMPARISON_FIGURES`.
+
+    Raises
+    ------
+    PlotError
+        No cells, a cell without ``sequence``/``controller``, or a bad format.
+    """
+    fmt = _check_format(fmt)
+    cells = list(cells)
+    if not cells:
+        raise PlotError("no comparison cells to plot")
+    seqs: list[str] = []
+    ctrls: list[str] = []
+    for i, c in enumerate(cells):
+        if not isinstance(c, Mapping) or "sequence" not in c or "controller" not in c:
+            raise PlotError(f"comparison cell {i} has no 'sequence' or 'controller'")
+        s, k = str(c["sequence"]), str(c["controller"])
+        if s not in seqs:
+            seqs.append(s)
+        if k not in ctrls:
+            ctrls.append(k)
+
+    def collect(key: str) -> dict:
+        out: dict[tuple[str, str], list[float]] = {}
+        for c in cells:
+            out.setdefault((str(c["sequence"]), str(c["controller"])), []).append(
+                _cell_value(c, key)
+            )
+        return out
+
+    matplotlib, Figure = _mpl()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    width = max(6.0, 2.0 + 1.2 * len(seqs) * max(1, len(ctrls)) * 0.6)
+    written = []
+    with matplotlib.rc_context(_rc()):
+        fig = Figure(figsize=(2 * width, 4.5), layout="constrained")
+        ax1, ax2 = fig.subplots(1, 2)
+        _bars(ax1, seqs, ctrls, collect("rmse_mean_deg"), "steering RMSE (deg)", "mean RMSE")
+        _bars(ax2, seqs, ctrls, collect("rmse_max_deg"), "steering RMSE (deg)", "max RMSE")
+        fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
+        written.append(_save(fig, out_dir, "compare_rmse", fmt, dpi))
+
+        fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
+        _bars(
+            fig.add_subplot(),
+            seqs,
+            ctrls,
+            collect("lateral_force_mean_n"),
+            "mean |lateral force| (N), contact model",
+            "Mean lateral wheel force, contact model (modelled, not measured)",
+        )
+        written.append(_save(fig, out_dir, "compare_lateral_force", fmt, dpi))
+
+        fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
+        _bars(
+            fig.add_subplot(),
+            seqs,
+            ctrls,
+            collect("drive_effort"),
+            "drive effort (N·s), contact model",
+            "Drive effort ∫Σ(|F_long| + rolling resistance) dt, contact model (modelled)",
+        )
+        written.append(_save(fig, out_dir, "compare_drive_effort", fmt, dpi))
+    return written

@@ -1,0 +1,181 @@
+"""Tables of run summaries: the single-run metrics table and the comparison table.
+
+Pure data in, text out; the CLI prints what these return.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+#: Events whose lower bound is shorter than this are not transitions worth timing
+#: (e.g. the first event, which the wheels start aligned to).
+MIN_TIMED_TRANSITION_S = 1.0
+
+
+def arrival_ratios(summary: dict) -> list[float]:
+    """``arrival_s / lower_bound_s`` of every timed event that arrived."""
+    return [
+        a["arrival_s"] / a["lower_bound_s"]
+        for a in summary["arrivals"]
+        if a["arrival_s"] is not None and a["lower_bound_s"] >= MIN_TIMED_TRANSITION_S
+    ]
+
+
+def unreached(summary: dict) -> int:
+    """Timed events not reached before the next one."""
+    return sum(
+        1
+        for a in summary["arrivals"]
+        if a["arrival_s"] is None and a["lower_bound_s"] >= MIN_TIMED_TRANSITION_S
+    )
+
+
+def run_table(summary: dict) -> str:
+    """A short metrics table for one run."""
+    ratios = arrival_ratios(summary)
+    rows = [
+        ("controller", summary["controller"]),
+        ("sequence", f"{summary['sequence']} ({summary['mode']})"),
+        ("simulated", f"{summary['duration_s']:.1f} s, {summary['periods']} periods"),
+        (
+            "steering RMSE",
+            f"mean {summary['steering_rmse_deg']['mean']:.4f}°, "
+            f"max {summary['steering_rmse_deg']['max']:.4f}°",
+        ),
+        (
+            "peak rate / accel",
+            f"{summary['limits']['max_rate_ratio']:.3f} Ω_max, "
+            f"{summary['limits']['max_accel_ratio']:.3f} A_max",
+        ),
+        ("commands clipped", str(summary["commands_saturated"])),
+        ("final error", f"{summary['final_error_deg']:.4f}°"),
+        (
+            "arrival / bound",
+            (f"mean {statistics.fmean(ratios):.2f} over {len(ratios)} transitions" if ratios
+             else "no timed transition completed")
+            + f", {unreached(summary)} not reached before the next event",
+        ),
+        ("lateral force*", f"mean {summary['lateral_force_n']['mean']:.3f} N"),
+        ("drive effort*", f"{summary['drive_effort']:.2f} N·s"),
+    ]
+    if "estimate_error" in summary:
+        e = summary["estimate_error"]
+        rows.append(
+            ("estimate error", f"mean {math.degrees(e['mean']):.4f}°, "
+                               f"max {math.degrees(e['max']):.4f}° on the sphere")
+        )
+    if summary.get("deactivations"):
+        rows.append(
+            ("deactivated", ", ".join(f"{d['wheel']} at {d['t']:.1f} s"
+                                      for d in summary["deactivations"]))
+        )
+    if summary.get("interrupted"):
+        rows.append(("interrupted", "yes: the log holds every completed period"))
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    lines.append("* contact model output (MATH.md §10), not a hardware measurement")
+    return "\n".join(lines)
+
+
+def _mean_spread(values: list[float]) -> tuple[float, float]:
+    if not values:
+        return math.nan, math.nan
+    mean = statistics.fmean(values)
+    spread = statistics.stdev(values) if len(values) > 1 else 0.0
+    return mean, spread
+
+
+def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
+    """Aggregate per (sequence, controller) over repeats, with relative figures.
+
+    Parameters
+    ----------
+    results : dict
+        ``{(sequence name, controller): [summary, ...]}`` in display order; the first
+        controller of each sequence is the reference for the lateral-force change.
+
+    Returns
+    -------
+    list of dict
+        One cell per key, JSON-ready.
+    """
+    cells = []
+    for (seq, ctrl), summaries in results.items():
+        rmse_mean = _mean_spread([s["steering_rmse_deg"]["mean"] for s in summaries])
+        rmse_max = _mean_spread([s["steering_rmse_deg"]["max"] for s in summaries])
+        lat = _mean_spread([s["lateral_force_n"]["mean"] for s in summaries])
+        eff = _mean_spread([s["drive_effort"] for s in summaries])
+        ratios = [r for s in summaries for r in arrival_ratios(s)]
+        cells.append(
+            {
+                "sequence": seq,
+                "controller": ctrl,
+                "repeats": len(summaries),
+                "seeds": [s["seed"] for s in summaries],
+                "rmse_mean_deg": rmse_mean[0],
+                "rmse_mean_deg_spread": rmse_mean[1],
+                "rmse_max_deg": rmse_max[0],
+                "rmse_max_deg_spread": rmse_max[1],
+                "lateral_force_mean_n": lat[0],
+                "lateral_force_mean_n_spread": lat[1],
+                "drive_effort": eff[0],
+                "drive_effort_spread": eff[1],
+                "arrival_ratio_mean": statistics.fmean(ratios) if ratios else None,
+                "transitions_timed": len(ratios),
+                "transitions_unreached": sum(unreached(s) for s in summaries),
+                "commands_saturated": sum(s["commands_saturated"] for s in summaries),
+            }
+        )
+    for seq in dict.fromkeys(c["sequence"] for c in cells):
+        group = [c for c in cells if c["sequence"] == seq]
+        ref = group[0]["lateral_force_mean_n"]
+        top = max(c["drive_effort"] for c in group)
+        for c in group:
+            c["lateral_force_change_pct"] = (
+                100.0 * (c["lateral_force_mean_n"] - ref) / ref if ref > 0 else None
+            )
+            c["drive_effort_pct_of_max"] = 100.0 * c["drive_effort"] / top if top > 0 else None
+    return cells
+
+
+def comparison_table(cells: list[dict]) -> str:
+    """The wide Table III: one row per sequence and controller."""
+    head = (
+        "sequence", "ctrl", "RMSE mean°", "RMSE max°", "lat. force* N", "Δ vs 1st",
+        "effort* %max", "arrival/bound", "clipped",
+    )
+
+    def pm(v, s, fmt):
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "–"
+        return f"{v:{fmt}}" + (f" ±{s:{fmt}}" if s else "")
+
+    rows = []
+    for c in cells:
+        ratio = c["arrival_ratio_mean"]
+        rows.append(
+            (
+                c["sequence"],
+                c["controller"],
+                pm(c["rmse_mean_deg"], c["rmse_mean_deg_spread"], ".4f"),
+                pm(c["rmse_max_deg"], c["rmse_max_deg_spread"], ".3f"),
+                pm(c["lateral_force_mean_n"], c["lateral_force_mean_n_spread"], ".3f"),
+                "–" if c["lateral_force_change_pct"] is None
+                else f"{c['lateral_force_change_pct']:+.1f}%",
+                "–" if c["drive_effort_pct_of_max"] is None
+                else f"{c['drive_effort_pct_of_max']:.2f}%",
+                ("–" if ratio is None else f"{ratio:.2f}")
+                + f" ({c['transitions_timed']} timed, {c['transitions_unreached']} unreached)",
+                str(c["commands_saturated"]),
+            )
+        )
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    lines = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+    lines += [fmt.format(*r) for r in rows]
+    lines.append(
+        "* contact model output (MATH.md §10), not a hardware measurement; "
+        "± is the standard deviation over repeats"
+    )
+    return "\n".join(lines)
