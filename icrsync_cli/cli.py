@@ -114,18 +114,43 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
 
 @main.command()
 @click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--rover", "rover_path", type=click.Path(path_type=Path),
-              help="Rover file; overrides the sequence's `rover:` key.")
-@click.option("--controller", type=click.Choice(["sm", "nm"]), default="sm",
-              show_default=True, help=CONTROLLER_HELP)
-@click.option("--saturation", type=click.Choice(["polygon", "paper"]), default=None,
-              help="sm only: polygon (default, MATH.md §4) or the paper's scale-after rule.")
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path),
-              help="MCAP log file [default: runs/<sequence name>_<controller>.mcap].")
-@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
-              help="Seed of the sensor noise.")
-@click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Also write the summary metrics as JSON here.")
+@click.option(
+    "--rover",
+    "rover_path",
+    type=click.Path(path_type=Path),
+    help="Rover file; overrides the sequence's `rover:` key.",
+)
+@click.option(
+    "--controller",
+    type=click.Choice(["sm", "nm"]),
+    default="sm",
+    show_default=True,
+    help=CONTROLLER_HELP,
+)
+@click.option(
+    "--saturation",
+    type=click.Choice(["polygon", "paper"]),
+    default=None,
+    help="sm only: polygon (default, MATH.md §4) or the paper's scale-after rule.",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="MCAP log file [default: runs/<sequence name>_<controller>.mcap].",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    default=0,
+    show_default=True,
+    help="Seed of the sensor noise.",
+)
+@click.option(
+    "--summary",
+    "summary_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Also write the summary metrics as JSON here.",
+)
 @click.pass_context
 def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_path):
     """Run SEQUENCE (a YAML event sequence) against one controller.
@@ -145,8 +170,13 @@ def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_pa
     if summary_path is not None:
         _check_output_path(summary_path, "--summary")
     request = RunRequest(
-        sequence=seq, rover=rover, controller=controller, seed=seed, options=options,
-        out=out, attachments=_attachments(sequence, resolved_rover),
+        sequence=seq,
+        rover=rover,
+        controller=controller,
+        seed=seed,
+        options=options,
+        out=out,
+        attachments=_attachments(sequence, resolved_rover),
     )
     with _graceful_stop() as stop:
         try:
@@ -181,25 +211,42 @@ def _foxglove(rover):
 
 
 @main.command()
-@click.argument("controllers", nargs=-1, required=True,
-                type=click.Choice(["sm", "nm"]))
-@click.option("--sequence", "sequences", multiple=True,
-              type=click.Path(dir_okay=False, path_type=Path),
-              help="Sequence file; repeat for several [default: both shipped Table I "
-                   "sequences].")
-@click.option("--rover", "rover_path", type=click.Path(path_type=Path),
-              help="Rover file for every sequence.")
-@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("runs/compare"), show_default=True,
-              help="Where logs, summary.json and figures go.")
-@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
-              help="First seed; repeats use seed, seed+1, ...")
-@click.option("--repeats", type=click.IntRange(1, 1000), default=1, show_default=True,
-              help="Seeds per cell; the table shows mean ± standard deviation.")
+@click.argument("controllers", nargs=-1, required=True, type=click.Choice(["sm", "nm"]))
+@click.option(
+    "--sequence",
+    "sequences",
+    multiple=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Sequence file; repeat for several [default: both shipped Table I sequences].",
+)
+@click.option(
+    "--rover", "rover_path", type=click.Path(path_type=Path), help="Rover file for every sequence."
+)
+@click.option(
+    "--out-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/compare"),
+    show_default=True,
+    help="Where logs, summary.json and figures go.",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    default=0,
+    show_default=True,
+    help="First seed; repeats use seed, seed+1, ...",
+)
+@click.option(
+    "--repeats",
+    type=click.IntRange(1, 1000),
+    default=1,
+    show_default=True,
+    help="Seeds per cell; the table shows mean ± standard deviation.",
+)
 @click.option("--no-figures", is_flag=True, help="Skip the comparison figures.")
 @click.pass_context
 def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_figures):
-    """Run CONTROLLERS side by side and print the paper's Table III, wider.
+    """Run CONTROLLERS side by side and print a wider Table III.
 
     Example: icrsync compare sm nm
     """
@@ -223,9 +270,10 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
     ]
     results: dict[tuple[str, str], list[dict]] = {}
     logs: dict[str, list[Path]] = {}
-    with _graceful_stop() as stop, click.progressbar(
-        length=len(jobs), label="runs", file=sys.stderr, show_pos=True
-    ) as bar:
+    with (
+        _graceful_stop() as stop,
+        click.progressbar(length=len(jobs), label="runs", file=sys.stderr, show_pos=True) as bar,
+    ):
         for path, seq, rover, rpath, ctrl, s in jobs:
             if stop():
                 break
@@ -242,8 +290,10 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
             bar.update(1)
     cells = comparison_cells(results)
     click.echo(comparison_table(cells))
-    _write_text_atomic(out_dir / "summary.json", summary_json({"cells": cells, "runs": [
-        s for v in results.values() for s in v]}))
+    _write_text_atomic(
+        out_dir / "summary.json",
+        summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),
+    )
     if not no_figures and cells and not stop():
         from .plotting import plot_comparison, plot_logs
 
@@ -266,15 +316,21 @@ def _shipped(relative: str) -> Path:
 
 
 @main.command()
-@click.argument("logs", nargs=-1, required=True,
-                type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Where the figures go [default: next to the first log, in <name>_figures/].")
-@click.option("--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png",
-              show_default=True)
+@click.argument(
+    "logs", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option(
+    "--out-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where the figures go [default: next to the first log, in <name>_figures/].",
+)
+@click.option(
+    "--format", "fmt", type=click.Choice(["png", "svg", "pdf"]), default="png", show_default=True
+)
 @click.pass_context
 def plot(ctx, logs, out_dir, fmt):
-    """Draw the paper's figures (Figs. 5, 8, 9, 10, 11) from one or more LOGS.
+    """Draw the paper's figures 5 and 8-11 from one or more LOGS.
 
     Several logs are stacked the paper's way (first on top) or overlaid.
     """
@@ -302,7 +358,9 @@ def plot(ctx, logs, out_dir, fmt):
 @click.argument("ka", type=float)
 @click.option("--rate-hz", type=float, default=5.0, show_default=True)
 def poles(kv, ka, rate_hz):
-    """Closed-loop poles of the nested P-controller (eq. 8) for gains KV and KA."""
+    """Show the closed-loop poles of the nested P-controller for gains KV and KA.
+
+    The transfer function is the paper's eq. 8 (MATH.md §5)."""
     from .controllers import closed_loop_poles
 
     if not (kv > 0 and ka > 0 and rate_hz > 0):

@@ -146,9 +146,7 @@ def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: 
     return bound
 
 
-def project_to_polygon(
-    a_des: np.ndarray, G: np.ndarray, h: np.ndarray
-) -> tuple[np.ndarray, bool]:
+def project_to_polygon(a_des: np.ndarray, G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, bool]:
     """Point of ``{a : G a <= h}`` nearest (Euclidean) to ``a_des``, in 2-D.
 
     The optimum of a 2-D convex projection lies at ``a_des`` itself, at its
@@ -306,7 +304,7 @@ class SynchronizedController:
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
         q = kin.q_from_n(target.n, self.chart)
         self.state = ChartState(self.chart, q, np.zeros(2))
-        R = self.rover.sensors.angle_noise ** 2
+        R = self.rover.sensors.angle_noise**2
         self.observer = DriveObserver(initial_angles, self.limits, self.T, R)
         self.set_target(target)
 
@@ -443,8 +441,9 @@ class NaiveController:
             rate = np.sign(rate) * np.minimum(np.abs(rate), cap)
         P = self.positions[self.active]
         self._fit_n = kin.fit_icr(P, angle[self.active], n0=self._fit_n, iterations=5)
-        return Command(rate=rate, angle=np.where(self.active, self.target_angles, np.nan),
-                       icr=self._fit_n)
+        return Command(
+            rate=rate, angle=np.where(self.active, self.target_angles, np.nan), icr=self._fit_n
+        )
 
 
 def closed_loop_poles(kv: float, ka: float, T: float) -> dict:

@@ -369,10 +369,7 @@ def angle_hessian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarra
     r2 = U * U + W * W
     numer = U[:, None] * dW - W[:, None] * dU  # (N, 2), index a
     # d numer_a / d q_b
-    dnum = (
-        dU[:, None, :] * dW[:, :, None]
-        - dW[:, None, :] * dU[:, :, None]
-    )
+    dnum = dU[:, None, :] * dW[:, :, None] - dW[:, None, :] * dU[:, :, None]
     if hU is not None:
         dnum = dnum + U[:, None, None] * hW - W[:, None, None] * hU
     dr2 = 2.0 * (U[:, None] * dU + W[:, None] * dW)  # (N, 2), index b

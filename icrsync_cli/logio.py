@@ -54,7 +54,7 @@ __all__ = [
 LIBRARY = f"icrsync {__version__}"
 """Library string written to the MCAP header."""
 
-RUN_METADATA_NAME = "run"
+RUN_METADATA_NAME = "icrsync.run"
 """Name of the metadata record holding the ``metadata`` passed to :class:`LogWriter`."""
 
 MESSAGE_ENCODING = "json"

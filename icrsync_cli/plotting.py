@@ -159,9 +159,7 @@ def _msg_xy(m: Mapping[str, Any]) -> tuple[float, float]:
     x, y = _num(m.get("x")), _num(m.get("y"))
     if math.isfinite(x) and math.isfinite(y):
         return x, y
-    if m.get("x") is None and m.get("y") is None and "n" in m:
-        return _xy_from_n(m.get("n"))
-    return math.nan, math.nan
+    return _xy_from_n(m.get("n"))
 
 
 def _json(meta: Mapping[str, str], key: str) -> Any:
@@ -179,6 +177,7 @@ class _Run:
 
     def __init__(self, path: Path, data: Any) -> None:
         self.path = path
+        self.show_file = False  # set when another plotted log has the same label
         self.truncated = bool(getattr(data, "truncated", False))
         topics: Mapping[str, list] = getattr(data, "topics", {}) or {}
         metadata: Mapping[str, Mapping[str, str]] = getattr(data, "metadata", {}) or {}
@@ -272,7 +271,8 @@ class _Run:
     def label(self) -> str:
         """Controller name for a title or legend (the file name when unknown)."""
         c = self.controller
-        return _CONTROLLER_NAMES.get(c.lower(), c) if c else self.path.stem
+        name = _CONTROLLER_NAMES.get(c.lower(), c) if c else self.path.stem
+        return f"{name} [{self.path.name}]" if self.show_file and c else name
 
     @property
     def title(self) -> str:
@@ -478,6 +478,7 @@ def _chassis(ax, run: _Run, label_wheels: bool = True) -> np.ndarray:
                 fontsize=9,
                 color="0.15",
                 zorder=4,
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
             )
     return pos
 
@@ -503,7 +504,7 @@ def _view_half(points: list[np.ndarray], floor: float) -> float:
 
 
 def _fig_icr(runs: list[_Run], Figure):
-    fig = Figure(figsize=(8.0, 7.0), layout="constrained")
+    fig = Figure(figsize=(9.0, 6.5), layout="constrained")
     ax = fig.add_subplot()
     base = next((r for r in runs if r.positions is not None), runs[0])
     pos = _chassis(ax, base)
@@ -533,7 +534,10 @@ def _fig_icr(runs: list[_Run], Figure):
             mfc="white",
             mec=color,
             zorder=3,
-            label=f"{run.label}: every {_MARKER_STEP:g} s",
+        )
+    if any_path:  # one neutral legend entry for the time markers of all logs
+        ax.plot(
+            [], [], "o", ms=4, mfc="white", mec="0.3", label=f"markers every {_MARKER_STEP:g} s"
         )
     tgt = _clip(targets, half)
     tgt = tgt[np.all(np.isfinite(tgt), axis=1)]
@@ -597,15 +601,12 @@ def _fig_field(run: _Run, Figure):
     eps = run.repulsion if run.repulsion is not None else 0.5
     ref = float(np.hypot(*target))
 
-    fig = Figure(figsize=(8.0, 6.0), layout="constrained")
+    pos = run.positions if run.positions is not None else np.zeros((0, 2))
+    ext = np.vstack([np.abs(pos), np.abs(target)[None, :], [[0.7, 0.5]]])
+    hx, hy = (ext.max(axis=0) * 1.35).tolist()
+    fig = Figure(figsize=(9.0, max(4.5, 6.6 * hy / hx + 2.0)), layout="constrained")
     ax = fig.add_subplot()
-    pos = _chassis(ax, run)
-    if pos.size:
-        hx = max(float(np.abs(pos[:, 0]).max()), abs(float(target[0]))) * 1.35
-        hy = max(float(np.abs(pos[:, 1]).max()), abs(float(target[1]))) * 1.35
-    else:
-        hx = max(1.0, abs(float(target[0])) * 1.35)
-        hy = max(0.8, abs(float(target[1])) * 1.35)
+    _chassis(ax, run)
     xs = np.linspace(-hx, hx, 25)
     ys = np.linspace(-hy, hy, 17)
     X, Y = np.meshgrid(xs, ys)
@@ -616,7 +617,8 @@ def _fig_field(run: _Run, Figure):
         U = np.where(mag > 0, f[..., 0] / mag, 0.0)
         V = np.where(mag > 0, f[..., 1] / mag, 0.0)
     cmap = matplotlib.colormaps["magma_r"]
-    norm = Normalize(vmin=0.0, vmax=float(mag.max()) or 1.0)
+    vmax = float(mag.max()) or 1.0
+    norm = Normalize(vmin=-0.15 * vmax, vmax=vmax)  # the weakest arrows stay visible
     step = min(xs[1] - xs[0], ys[1] - ys[0])
     quiv = ax.quiver(
         X,
@@ -633,7 +635,8 @@ def _fig_field(run: _Run, Figure):
         pivot="mid",
         zorder=2,
     )
-    fig.colorbar(quiv, ax=ax, label="|force| (m)", shrink=0.85)
+    cbar = fig.colorbar(quiv, ax=ax, label="|force| (m)", fraction=0.04, pad=0.02, shrink=0.8)
+    cbar.ax.set_ylim(0.0, vmax)
     ax.plot(
         target[0],
         target[1],
@@ -655,7 +658,7 @@ def _fig_field(run: _Run, Figure):
         f"ε = {eps:g}; arrows: direction, colour: magnitude",
         fontsize=10,
     )
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
     return fig
 
 
@@ -693,6 +696,9 @@ def plot_logs(paths: Sequence[Path], out_dir: Path, fmt: str = "png", dpi: int =
     if not paths:
         raise PlotError("no logs to plot")
     runs = [_load(p) for p in paths]
+    labels = [r.label for r in runs]
+    for r in runs:
+        r.show_file = labels.count(r.label) > 1
     matplotlib, Figure = _mpl()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

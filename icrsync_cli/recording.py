@@ -146,25 +146,48 @@ class MessageRecorder:
                 ev.t,
                 {"t": ev.t, **_icr_fields(n), "speed": ev.speed, "mode": self.sequence.mode},
             )
-        w("/steering/measured", t, {"t": t, "angle": _vec(rec.measured_angle),
-                                    "rate": _vec(rec.measured_rate)})
-        w("/steering/command", t, {"t": t, "rate": _vec(rec.command_rate),
-                                   "angle": _vec(rec.command_angle)})
+        w(
+            "/steering/measured",
+            t,
+            {"t": t, "angle": _vec(rec.measured_angle), "rate": _vec(rec.measured_rate)},
+        )
+        w(
+            "/steering/command",
+            t,
+            {"t": t, "rate": _vec(rec.command_rate), "angle": _vec(rec.command_angle)},
+        )
         w("/icr/target", t, {"t": t, **_icr_fields(rec.target_n)})
         w("/drive/command", t, {"t": t, "speed": _vec(rec.drive_speed)})
         w("/wheels/active", t, {"t": t, "active": rec.active.tolist()})
-        w("/controller/status", t, {"t": t, "saturated": rec.saturated,
-                                    "infeasible": rec.infeasible})
-        w("/steering/actual", te, {"t": te, "angle": _vec(rec.actual_angle),
-                                   "rate": _vec(rec.actual_rate)})
+        w(
+            "/controller/status",
+            t,
+            {"t": t, "saturated": rec.saturated, "infeasible": rec.infeasible},
+        )
+        w(
+            "/steering/actual",
+            te,
+            {"t": te, "angle": _vec(rec.actual_angle), "rate": _vec(rec.actual_rate)},
+        )
         if rec.plan is not None:
             p = rec.plan
-            w("/icr/plan", te, {"t": te, **_icr_fields(p.n), "chart": p.chart,
-                                "q": _vec(p.q), "qdot": _vec(p.qdot)})
-        w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(),
-                        "rmse": rec.rmse})
-        w("/contact/forces", te, {"t": te, "lateral": _vec(rec.lateral),
-                                  "longitudinal": _vec(rec.longitudinal)})
+            w(
+                "/icr/plan",
+                te,
+                {
+                    "t": te,
+                    **_icr_fields(p.n),
+                    "chart": p.chart,
+                    "q": _vec(p.q),
+                    "qdot": _vec(p.qdot),
+                },
+            )
+        w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse})
+        w(
+            "/contact/forces",
+            te,
+            {"t": te, "lateral": _vec(rec.lateral), "longitudinal": _vec(rec.longitudinal)},
+        )
         vx, vy, wz = rec.twist.tolist()
         w("/rover/twist", te, {"t": te, "vx": vx, "vy": vy, "wz": wz})
         x, y, yaw = rec.pose.tolist()

@@ -52,8 +52,11 @@ def run_table(summary: dict) -> str:
         ("final error", f"{summary['final_error_deg']:.4f}°"),
         (
             "arrival / bound",
-            (f"mean {statistics.fmean(ratios):.2f} over {len(ratios)} transitions" if ratios
-             else "no timed transition completed")
+            (
+                f"mean {statistics.fmean(ratios):.2f} over {len(ratios)} transitions"
+                if ratios
+                else "no timed transition completed"
+            )
             + f", {unreached(summary)} not reached before the next event",
         ),
         ("lateral force*", f"mean {summary['lateral_force_n']['mean']:.3f} N"),
@@ -62,13 +65,18 @@ def run_table(summary: dict) -> str:
     if "estimate_error" in summary:
         e = summary["estimate_error"]
         rows.append(
-            ("estimate error", f"mean {math.degrees(e['mean']):.4f}°, "
-                               f"max {math.degrees(e['max']):.4f}° on the sphere")
+            (
+                "estimate error",
+                f"mean {math.degrees(e['mean']):.4f}°, "
+                f"max {math.degrees(e['max']):.4f}° on the sphere",
+            )
         )
     if summary.get("deactivations"):
         rows.append(
-            ("deactivated", ", ".join(f"{d['wheel']} at {d['t']:.1f} s"
-                                      for d in summary["deactivations"]))
+            (
+                "deactivated",
+                ", ".join(f"{d['wheel']} at {d['t']:.1f} s" for d in summary["deactivations"]),
+            )
         )
     if summary.get("interrupted"):
         rows.append(("interrupted", "yes: the log holds every completed period"))
@@ -142,8 +150,15 @@ def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
 def comparison_table(cells: list[dict]) -> str:
     """The wide Table III: one row per sequence and controller."""
     head = (
-        "sequence", "ctrl", "RMSE mean°", "RMSE max°", "lat. force* N", "Δ vs 1st",
-        "effort* %max", "arrival/bound", "clipped",
+        "sequence",
+        "ctrl",
+        "RMSE mean°",
+        "RMSE max°",
+        "lat. force* N",
+        "Δ vs 1st",
+        "effort* %max",
+        "arrival/bound",
+        "clipped",
     )
 
     def pm(v, s, fmt):
@@ -161,9 +176,11 @@ def comparison_table(cells: list[dict]) -> str:
                 pm(c["rmse_mean_deg"], c["rmse_mean_deg_spread"], ".4f"),
                 pm(c["rmse_max_deg"], c["rmse_max_deg_spread"], ".3f"),
                 pm(c["lateral_force_mean_n"], c["lateral_force_mean_n_spread"], ".3f"),
-                "–" if c["lateral_force_change_pct"] is None
+                "–"
+                if c["lateral_force_change_pct"] is None
                 else f"{c['lateral_force_change_pct']:+.1f}%",
-                "–" if c["drive_effort_pct_of_max"] is None
+                "–"
+                if c["drive_effort_pct_of_max"] is None
                 else f"{c['drive_effort_pct_of_max']:.2f}%",
                 ("–" if ratio is None else f"{ratio:.2f}")
                 + f" ({c['transitions_timed']} timed, {c['transitions_unreached']} unreached)",

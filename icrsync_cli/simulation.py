@@ -177,9 +177,7 @@ def simulate(
             target = event_target(ev.icr, ev.speed, ev.t)
             controller.set_target(target)
             goal = kin.steering_angles_from_n(P, target.n)
-            arrivals.append(
-                _Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits))
-            )
+            arrivals.append(_Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits)))
             fired.append(next_event)
             next_event += 1
 
