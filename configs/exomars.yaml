@@ -42,9 +42,9 @@ sensors:
   rate_noise: 0.0         # rad/s, 1-sigma
 
 contact:
-  lateral_stiffness: 2000.0       # N*s/m
-  longitudinal_stiffness: 2000.0  # N*s/m
-  rolling_resistance: 0.0         # N per wheel
+  lateral_stiffness: 10000.0      # N*s/m, model default (see ContactParams)
+  longitudinal_stiffness: 10000.0 # N*s/m
+  rolling_resistance: 50.0        # N per rolling wheel, ~0.1 of the load on sand
 
 # Optional simulated faults, for example:
 # faults:

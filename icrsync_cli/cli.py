@@ -151,8 +151,15 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
     type=click.Path(dir_okay=False, path_type=Path),
     help="Also write the summary metrics as JSON here.",
 )
+@click.option(
+    "--scene-hz",
+    type=click.FloatRange(0, 1000),
+    default=1.0,
+    show_default=True,
+    help="Rate of the Foxglove /scene and /rover/path channels (0: none).",
+)
 @click.pass_context
-def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_path):
+def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_path, scene_hz):
     """Run SEQUENCE (a YAML event sequence) against one controller.
 
     Writes an MCAP log and prints a short metrics table. Stop it with Ctrl-C or
@@ -177,10 +184,11 @@ def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_pa
         options=options,
         out=out,
         attachments=_attachments(sequence, resolved_rover),
+        scene_hz=scene_hz,
     )
     with _graceful_stop() as stop:
         try:
-            result = execute(request, should_stop=stop, extra_producers=_foxglove(rover))
+            result = execute(request, should_stop=stop)
         except NonFiniteError as err:
             _fail(f"{sequence}: {err}; the log up to that point is in {out}")
     click.echo(run_table(result.summary))
@@ -199,15 +207,6 @@ def _controller_options(controller: str, saturation: str | None) -> dict:
             _fail("--saturation applies to the sm controller only")
         return {"saturation": saturation}
     return {}
-
-
-def _foxglove(rover):
-    """Foxglove channels for every log, when the module is present."""
-    try:
-        from .foxglove_channels import producers
-    except ImportError:
-        return []
-    return producers(rover)
 
 
 @main.command()
@@ -281,7 +280,7 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
             out = out_dir / f"{seq.name}_{ctrl}{suffix}.mcap"
             request = RunRequest(seq, rover, ctrl, s, {}, out, _attachments(path, rpath))
             try:
-                result = execute(request, should_stop=stop, extra_producers=_foxglove(rover))
+                result = execute(request, should_stop=stop)
             except NonFiniteError as err:
                 _fail(f"{path}: {err}")
             results.setdefault((seq.name, ctrl), []).append(result.summary)

@@ -122,9 +122,9 @@ _EXOMARS: dict[str, Any] = {
     "controller": {"rate_hz": 5, "kv": 1.0, "ka": 4.0, "repulsion": 0.5},
     "sensors": {"angle_noise": 0.0, "rate_noise": 0.0},
     "contact": {
-        "lateral_stiffness": 2000.0,
-        "longitudinal_stiffness": 2000.0,
-        "rolling_resistance": 0.0,
+        "lateral_stiffness": 10000.0,
+        "longitudinal_stiffness": 10000.0,
+        "rolling_resistance": 50.0,
     },
 }
 

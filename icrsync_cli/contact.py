@@ -64,6 +64,8 @@ __all__ = [
 _SIDEWAYS_TOL = 1e-12
 #: Relative threshold on |n_z| / |n| below which a point-turn ICR is rejected.
 _POINT_TURN_TOL = 1e-12
+#: Drive speed below which a wheel counts as not rolling, m/s.
+_ROLLING_SPEED = 1e-9
 #: Relative singular-value threshold of the (scaled) 3×3 balance matrix.
 _RCOND = 1e-12
 
@@ -96,7 +98,8 @@ class ContactResult:
         Signed longitudinal force, N: the component ``F_i · h_i = -C_long e_i · h_i``
         of the ground force on wheel i along the heading ``h_i = (cos s_i, sin s_i)``.
     drive_effort : numpy.ndarray, shape (N,)
-        ``|C_long e_i · h_i| + rolling_resistance``, N, per wheel. Its time integral,
+        ``|C_long e_i · h_i| + rolling_resistance`` (the latter only while
+        ``|u_i| > 1e-9`` m/s, i.e. the wheel rolls), N, per wheel. Its time integral,
         summed over wheels, stands in for the paper's integrated drive current.
     """
 
@@ -368,7 +371,9 @@ def solve_contact(positions, steering_angles, drive_speeds, params: ContactParam
     e_lat = -e[:, 0] * sn + e[:, 1] * cs
     longitudinal = -c_long * e_long
     lateral = -c_lat * e_lat
-    drive_effort = np.abs(longitudinal) + rr
+    # Rolling resistance costs drive effort only while the wheel rolls: a parked
+    # rover draws no drive current.
+    drive_effort = np.abs(longitudinal) + rr * (np.abs(u) > _ROLLING_SPEED)
     return ContactResult(
         twist=_readonly(twist),
         slip=_readonly(e),

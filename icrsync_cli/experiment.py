@@ -17,7 +17,7 @@ import numpy as np
 
 from .controllers import make_controller
 from .model import Rover, Sequence
-from .recording import MessageRecorder, run_metadata
+from .recording import FoxgloveChannels, MessageRecorder, run_metadata
 from .simulation import RunResult, simulate
 
 
@@ -43,6 +43,8 @@ class RunRequest:
         Log file; None writes no log.
     attachments : tuple of (str, bytes)
         Input files to embed in the log, by base name.
+    scene_hz : float
+        Rate of the Foxglove ``/scene`` and ``/rover/path`` channels, Hz.
     """
 
     sequence: Sequence
@@ -52,6 +54,7 @@ class RunRequest:
     options: dict = field(default_factory=dict)
     out: Path | None = None
     attachments: tuple[tuple[str, bytes], ...] = ()
+    scene_hz: float = 1.0
 
 
 def default_log_path(sequence: Sequence, controller: str, directory: Path = Path("runs")) -> Path:
@@ -75,7 +78,6 @@ def execute(
     request: RunRequest,
     should_stop: Callable[[], bool] | None = None,
     on_period: Callable[[int, int], None] | None = None,
-    extra_producers: list | None = None,
 ) -> RunResult:
     """Simulate ``request`` and write its log.
 
@@ -90,8 +92,6 @@ def execute(
         Polled every period (signal handling lives in the CLI).
     on_period : callable, optional
         ``on_period(done, total)`` progress callback.
-    extra_producers : list, optional
-        Extra message producers for the recorder (e.g. Foxglove channels).
 
     Returns
     -------
@@ -122,9 +122,11 @@ def execute(
         from .logio import LogWriter  # the core path without a log needs no mcap
 
         meta = run_metadata(rover, sequence, request.controller, request.seed, request.options)
+        meta["scene_hz"] = repr(float(request.scene_hz))
         with LogWriter(request.out, meta, attachments=request.attachments) as log:
-            producers = list(extra_producers or [])
-            result = run(MessageRecorder(log.write, sequence, extra=producers))
+            channels = FoxgloveChannels(rover, scene_hz=request.scene_hz)
+            channels.register(log)
+            result = run(MessageRecorder(log.write, sequence, extra=[channels]))
     result.summary["seed"] = request.seed
     result.summary["controller_options"] = dict(request.options)
     result.summary["interrupted"] = result.periods < total

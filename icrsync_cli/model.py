@@ -101,17 +101,28 @@ class ContactParams:
 
     Attributes
     ----------
+    The defaults are order-of-magnitude values for a ~300 kg rover on sand
+    (about 490 N of load per wheel of six), not fitted to the paper's data:
+
+    * a sand wheel's cornering stiffness is roughly 0.3-1 times its load per radian
+      of slip angle, 150-500 N/rad; at the 0.02 m/s of Table I a slip angle is
+      ``e / 0.02``, so ``C ≈ (150-500) / 0.02 ≈ 7500-25000`` N·s/m: 10000 is taken
+      for both directions;
+    * rolling resistance on loose sand is about 0.1 of the load: 50 N.
+
+    Attributes
+    ----------
     lateral_stiffness : float
         ``C_lat``, N·s/m.
     longitudinal_stiffness : float
         ``C_long``, N·s/m.
     rolling_resistance : float
-        Constant rolling resistance added to the drive effort, N per wheel.
+        Rolling resistance added to the drive effort of a rolling wheel, N.
     """
 
-    lateral_stiffness: float = 2000.0
-    longitudinal_stiffness: float = 2000.0
-    rolling_resistance: float = 0.0
+    lateral_stiffness: float = 10000.0
+    longitudinal_stiffness: float = 10000.0
+    rolling_resistance: float = 50.0
 
 
 @dataclass(frozen=True)

@@ -351,7 +351,6 @@ def _note(ax, text: str) -> None:
         color="0.3",
         bbox={"boxstyle": "round", "fc": "0.95", "ec": "0.7"},
     )
-    ax.set_yticks([])
 
 
 def _wheel_colors(n: int) -> list:
@@ -369,7 +368,8 @@ def _legend_right(ax) -> None:
 
 def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str):
     fig = Figure(figsize=(_ROW_SIZE[0], _ROW_SIZE[1] * len(runs)), layout="constrained")
-    axes = fig.subplots(len(runs), 1, sharex=True, squeeze=False)[:, 0]
+    # One scale for all rows, so that the controllers compare at a glance.
+    axes = fig.subplots(len(runs), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
     t_end = max(r.t_end for r in runs)
     for ax, run in zip(axes, runs, strict=True):
         draw(ax, run)
@@ -407,11 +407,11 @@ def _fig_rmse(runs: list[_Run], Figure):
         _event_lines(ax, run)
         deg = np.degrees(run.rmse[ok])
         ax.plot(run.t_sync[ok], deg, color="C3", lw=1.4, label="RMSE")
-        ax.set_ylim(bottom=0.0, top=max(1e-3, float(deg.max())) * 1.1)
+        ax.set_ylim(bottom=0.0)
         ax.text(
             0.99,
             0.95,
-            f"mean {deg.mean():.2f}°, max {deg.max():.2f}°",
+            f"mean {deg.mean():.3g}°, max {deg.max():.3g}°",
             transform=ax.transAxes,
             ha="right",
             va="top",
@@ -652,10 +652,11 @@ def _fig_field(run: _Run, Figure):
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("ICR x, body frame (m), forward")
     ax.set_ylabel("ICR y, body frame (m), left")
-    where = "first point-turn target" if found else "default target (log is not a point turn)"
+    where = "first point-turn target" if found else "default target"
+    why = "" if found else " (log is not a point turn)"
     ax.set_title(
-        f"Point-turn potential field (paper Fig. 5)\n{where} ({target[0]:.2f}, {target[1]:.2f}) m, "
-        f"ε = {eps:g}; arrows: direction, colour: magnitude",
+        f"Point-turn potential field (paper Fig. 5)\n{where} ({target[0]:.2f}, {target[1]:.2f}) m"
+        f"{why}, ε = {eps:g}; arrows: direction, colour: magnitude",
         fontsize=10,
     )
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, frameon=False)
@@ -722,22 +723,26 @@ def _cell_value(cell: Mapping[str, Any], key: str) -> float:
     return _num(v)
 
 
-def _bars(ax, seqs: list[str], ctrls: list[str], values: dict, ylabel: str, title: str) -> None:
+def _bars(
+    ax, seqs: list[str], ctrls: list[str], values: dict, ylabel: str, title: str, legend=True
+) -> None:
     n = max(len(ctrls), 1)
     width = 0.8 / n
     x = np.arange(len(seqs), dtype=float)
     for k, c in enumerate(ctrls):
-        means, singles = [], []
+        means, singles, texts = [], [], []
         for s in seqs:
+            present = (s, c) in values  # absent: no such cell; present but NaN: "n/a"
             vals = [v for v in values.get((s, c), []) if math.isfinite(v)]
             means.append(float(np.mean(vals)) if vals else math.nan)
             singles.append(vals)
+            texts.append(f"{means[-1]:.3g}" if vals else ("n/a" if present else ""))
         xk = x - 0.4 + width * (k + 0.5)
         label = _CONTROLLER_NAMES.get(c.lower(), c)
         bars = ax.bar(xk, np.nan_to_num(means), width * 0.92, label=label, color=f"C{k}")
         ax.bar_label(
             bars,
-            labels=["n/a" if not math.isfinite(m) else f"{m:.3g}" for m in means],
+            labels=texts,
             fontsize=8,
             padding=2,
         )
@@ -751,7 +756,8 @@ def _bars(ax, seqs: list[str], ctrls: list[str], values: dict, ylabel: str, titl
     ax.set_ylim(bottom=0.0)
     ax.margins(y=0.15)
     ax.grid(axis="x", visible=False)
-    ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    if legend:
+        ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
 def plot_comparison(
@@ -812,9 +818,9 @@ def plot_comparison(
     width = max(6.0, 2.0 + 1.2 * len(seqs) * max(1, len(ctrls)) * 0.6)
     written = []
     with matplotlib.rc_context(_rc()):
-        fig = Figure(figsize=(2 * width, 4.5), layout="constrained")
+        fig = Figure(figsize=(1.5 * width + 1.5, 4.5), layout="constrained")
         ax1, ax2 = fig.subplots(1, 2)
-        _bars(ax1, seqs, ctrls, collect("rmse_mean_deg"), "steering RMSE (deg)", "mean RMSE")
+        _bars(ax1, seqs, ctrls, collect("rmse_mean_deg"), "steering RMSE (deg)", "mean RMSE", False)
         _bars(ax2, seqs, ctrls, collect("rmse_max_deg"), "steering RMSE (deg)", "max RMSE")
         fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
         written.append(_save(fig, out_dir, "compare_rmse", fmt, dpi))

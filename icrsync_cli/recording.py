@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import __version__
+from . import foxglove
 from . import kinematics as kin
 from .model import Rover, Sequence
 from .simulation import StepRecord
@@ -194,3 +195,44 @@ class MessageRecorder:
         w("/rover/pose", te, {"t": te, "x": x, "y": y, "yaw": yaw})
         for produce in self.extra:
             produce(rec, w)
+
+
+class FoxgloveChannels:
+    """The Foxglove 3-D channels of every log: ``/tf``, ``/scene``, ``/rover/path``.
+
+    ``/tf`` is published every period (one ``foxglove.FrameTransform`` per frame);
+    the scene and the path, which are larger, at ``scene_hz``.
+
+    Parameters
+    ----------
+    rover : Rover
+    scene_hz : float
+        Publication rate of ``/scene`` and ``/rover/path``, Hz; 0 disables them.
+    max_path_poses : int
+        Bound on the poses kept in ``/rover/path``.
+    """
+
+    def __init__(self, rover: Rover, scene_hz: float = 1.0, max_path_poses: int = 200) -> None:
+        self.names = list(rover.wheel_names)
+        self.positions = rover.positions
+        self.period = 1.0 / scene_hz if scene_hz > 0 else math.inf
+        self.next_scene_t = 0.0
+        self.path = foxglove.PathThinner(max_poses=max_path_poses)
+
+    def register(self, writer) -> None:
+        foxglove.register_topics(writer)
+
+    def __call__(self, rec: StepRecord, write) -> None:
+        te = rec.t_end
+        pose = rec.pose.tolist()
+        for tf in foxglove.frame_transforms(te, pose, self.names, self.positions, rec.actual_angle):
+            write(foxglove.TF_TOPIC, te, tf)
+        self.path.add(te, *pose)
+        if te + 1e-9 >= self.next_scene_t:
+            self.next_scene_t = te + self.period
+            write(
+                foxglove.SCENE_TOPIC,
+                te,
+                foxglove.scene_update(te, self.names, self.positions, rec.actual_angle, rec.fit_n),
+            )
+            write(foxglove.PATH_TOPIC, te, self.path.message(te))
