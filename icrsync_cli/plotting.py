@@ -366,7 +366,7 @@ def _legend_right(ax) -> None:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
-def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str):
+def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str, from_zero=False):
     fig = Figure(figsize=(_ROW_SIZE[0], _ROW_SIZE[1] * len(runs)), layout="constrained")
     # One scale for all rows, so that the controllers compare at a glance.
     axes = fig.subplots(len(runs), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
@@ -377,6 +377,10 @@ def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str):
         ax.set_ylabel(ylabel)
         _legend_right(ax)
     axes[-1].set_xlabel("time (s)")
+    if from_zero:  # after every row is drawn: the rows share one y scale
+        axes[0].autoscale_view()
+        bottom, top = axes[0].get_ylim()
+        axes[0].set_ylim(0.0, max(top, 1e-6))
     if t_end > 0:
         axes[-1].set_xlim(0.0, t_end)
     fig.suptitle(title, fontsize=12)
@@ -407,7 +411,6 @@ def _fig_rmse(runs: list[_Run], Figure):
         _event_lines(ax, run)
         deg = np.degrees(run.rmse[ok])
         ax.plot(run.t_sync[ok], deg, color="C3", lw=1.4, label="RMSE")
-        ax.set_ylim(bottom=0.0)
         ax.text(
             0.99,
             0.95,
@@ -419,7 +422,12 @@ def _fig_rmse(runs: list[_Run], Figure):
         )
 
     return _time_series(
-        runs, Figure, draw, "Steering synchronization error (paper Fig. 9)", "steering RMSE (deg)"
+        runs,
+        Figure,
+        draw,
+        "Steering synchronization error (paper Fig. 9)",
+        "steering RMSE (deg)",
+        from_zero=True,
     )
 
 
@@ -433,7 +441,6 @@ def _fig_lateral(runs: list[_Run], Figure):
         lat = run.lateral[ok]
         for j, (name, c) in enumerate(zip(run.wheels, _wheel_colors(len(run.wheels)), strict=True)):
             ax.plot(run.t_force[ok], lat[:, j], color=c, lw=1.2, label=name)
-        ax.set_ylim(bottom=0.0)
         if np.isfinite(lat).any():
             ax.text(
                 0.99,
@@ -451,6 +458,7 @@ def _fig_lateral(runs: list[_Run], Figure):
         draw,
         "Lateral wheel forces, contact model — modelled, not measured (cf. paper Fig. 8)",
         "|lateral force| (N), contact model",
+        from_zero=True,
     )
 
 
@@ -471,10 +479,11 @@ def _chassis(ax, run: _Run, label_wheels: bool = True) -> np.ndarray:
             ax.annotate(
                 name,
                 (x, y),
-                xytext=(0, 9 if y >= 0 else -9),
+                # Inside the chassis: ICR targets often sit just outside the wheels.
+                xytext=(0, -8 if y >= 0 else 8),
                 textcoords="offset points",
                 ha="center",
-                va="bottom" if y >= 0 else "top",
+                va="top" if y >= 0 else "bottom",
                 fontsize=9,
                 color="0.15",
                 zorder=4,

@@ -185,6 +185,13 @@ INIT_CASES = [
     # Parallel wheels: the ICR at infinity n = (0, 1, 0), i.e. phi = theta = pi/2.
     (kin.UNISPHERE, (math.pi / 2, math.pi / 2), (0.02, 0.01), (1.4, 1.4)),
     (kin.UNISPHERE, (math.pi / 2, math.pi / 2), (-0.03, 0.0), None),
+    # A hint one turn away selects the representative theta + 2 pi (MATH.md §2).
+    (
+        kin.UNISPHERE,
+        (ACKERMANN_Q[0], ACKERMANN_Q[1] + 2 * math.pi),
+        (0.01, 0.01),
+        (ACKERMANN_Q[0] + 0.05, ACKERMANN_Q[1] + 2 * math.pi - 0.05),
+    ),
 ]
 
 
