@@ -366,3 +366,44 @@ def poles(kv, ka, rate_hz):
         _fail("KV, KA and --rate-hz must be > 0")
     info = closed_loop_poles(kv, ka, 1.0 / rate_hz)
     click.echo(json.dumps(info, indent=2))
+
+
+@main.command()
+@click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Where the re-run's log goes [default: <log>.rerun.mcap].",
+)
+@click.pass_context
+def rerun(ctx, log, out):
+    """Re-run LOG from its metadata alone and report whether the result is identical.
+
+    Exit status 0 when the new log is byte-identical to LOG, 1 when it differs.
+    """
+    from .experiment import execute, request_from_log
+    from .logio import LogError, read_log
+
+    try:
+        data = read_log(log)
+    except LogError as err:
+        _fail(str(err))
+    out = out or log.with_name(log.stem + ".rerun.mcap")
+    _check_output_path(out, "--out")
+    with _user_errors(ctx):
+        request = request_from_log(data, str(log), out)
+    meta_version = data.metadata.get("icrsync.run", {}).get("version")
+    if meta_version != __version__:
+        click.echo(
+            f"icrsync: warning: {log} was written by icrsync {meta_version}, this is {__version__}",
+            err=True,
+        )
+    with _graceful_stop() as stop:
+        result = execute(request, should_stop=stop)
+    if stop():
+        sys.exit(stop.exit_code)
+    same = log.read_bytes() == out.read_bytes()
+    click.echo(f"re-ran {request.sequence.name} with {request.controller}, seed {request.seed}")
+    click.echo(f"new log: {out} ({result.periods} periods)")
+    click.echo("identical: yes" if same else "identical: NO (the logs differ)")
+    sys.exit(0 if same else 1)

@@ -8,7 +8,7 @@ current target and gets a ``Command`` back. Nothing here does I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -82,6 +82,14 @@ class Command:
     infeasible : bool
         True when no ICR acceleration met every limit and the least-violating one
         was taken (MATH.md §4).
+    active : (N,) ndarray of bool or None
+        Wheels the controller still uses; None means all.
+    estimate : ChartState or None
+        The ICR estimate the controller used this period (EKF, paper §III).
+    estimate_cov : (4, 4) ndarray or None
+        Its covariance, chart units.
+    detections : tuple of (int, str)
+        Wheels deactivated this period, with the reason.
     """
 
     rate: np.ndarray
@@ -89,7 +97,10 @@ class Command:
     icr: np.ndarray
     plan: ChartState | None = None
     infeasible: bool = False
-    extras: dict = field(default_factory=dict)
+    active: np.ndarray | None = None
+    estimate: ChartState | None = None
+    estimate_cov: np.ndarray | None = None
+    detections: tuple[tuple[int, str], ...] = ()
 
 
 class Controller(Protocol):

@@ -126,7 +126,7 @@ def execute(
         with LogWriter(request.out, meta, attachments=request.attachments) as log:
             channels = FoxgloveChannels(rover, scene_hz=request.scene_hz)
             channels.register(log)
-            result = run(MessageRecorder(log.write, sequence, extra=[channels]))
+            result = run(MessageRecorder(log.write, sequence, rover.wheel_names, extra=[channels]))
     result.summary["seed"] = request.seed
     result.summary["controller_options"] = dict(request.options)
     result.summary["interrupted"] = result.periods < total
@@ -150,3 +150,55 @@ def _jsonable(obj):
     if dataclasses.is_dataclass(obj):
         return _jsonable(dataclasses.asdict(obj))
     return obj
+
+
+def request_from_log(data, source: str, out: Path | None) -> RunRequest:
+    """Rebuild the ``RunRequest`` of a logged run from its metadata alone.
+
+    Parameters
+    ----------
+    data : logio.LogData
+        A read log.
+    source : str
+        The log's name, for error messages.
+    out : Path or None
+        Where the re-run writes its log.
+
+    Raises
+    ------
+    config.ConfigError
+        When the metadata is missing or does not validate.
+    """
+    from .config import ConfigError, rover_from_dict, sequence_from_dict
+    from .logio import RUN_METADATA_NAME
+    from .recording import decode_infinities
+
+    meta = data.metadata.get(RUN_METADATA_NAME)
+    if meta is None:
+        raise ConfigError(
+            source, "", f"no '{RUN_METADATA_NAME}' metadata record; not an icrsync log"
+        )
+    required = ("controller", "seed", "rover", "sequence")
+    for key in required:
+        if key not in meta:
+            raise ConfigError(source, f"metadata.{key}", "missing")
+    try:
+        rover_dict = decode_infinities(json.loads(meta["rover"]))
+        sequence_dict = decode_infinities(json.loads(meta["sequence"]))
+        options = json.loads(meta.get("controller_options", "{}"))
+        seed = int(meta["seed"])
+        scene_hz = float(meta.get("scene_hz", "1.0"))
+    except (ValueError, TypeError) as err:
+        raise ConfigError(source, "metadata", f"unreadable: {err}") from None
+    rover = rover_from_dict(rover_dict, f"{source} (metadata.rover)")
+    sequence = sequence_from_dict(sequence_dict, f"{source} (metadata.sequence)", rover)
+    return RunRequest(
+        sequence=sequence,
+        rover=rover,
+        controller=meta["controller"],
+        seed=seed,
+        options=options,
+        out=out,
+        attachments=tuple(data.attachments.items()),
+        scene_hz=scene_hz,
+    )

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -315,13 +314,13 @@ def _seq_icr(e: Mapping[str, Any]) -> tuple[float, float]:
 
 
 def _load(path: Path) -> _Run:
-    from icrsync_cli.logio import LogError, LogTruncatedWarning, read_log
+    from icrsync_cli.logio import LogError, read_log
 
     path = Path(path)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", LogTruncatedWarning)
-            data = read_log(path)
+        # A truncated log is plotted as far as it goes; its LogTruncatedWarning is
+        # left to the caller (the CLI reports it).
+        data = read_log(path)
     except FileNotFoundError as e:
         raise PlotError(f"{path}: no such log file") from e
     except LogError as e:
@@ -732,38 +731,73 @@ def _cell_value(cell: Mapping[str, Any], key: str) -> float:
     return _num(v)
 
 
+def _fmt_value(v: float) -> str:
+    """A bar label: 3 significant digits, thousands without an exponent."""
+    if abs(v) >= 1000:
+        return f"{v:,.0f}"
+    return f"{v:.3g}"
+
+
 def _bars(
-    ax, seqs: list[str], ctrls: list[str], values: dict, ylabel: str, title: str, legend=True
+    ax,
+    seqs: list[str],
+    ctrls: list[str],
+    values: dict,
+    ylabel: str,
+    title: str,
+    legend: bool = True,
+    spreads: dict | None = None,
+    percent: dict | None = None,
 ) -> None:
+    """Grouped bars: one group per sequence, one bar per controller.
+
+    ``values`` and ``spreads`` map (sequence, controller) to lists (one item per
+    cell); several cells are averaged and shown as dots, a spread as an error bar.
+    ``percent`` (same keys) adds a "(x %)" to the value labels, e.g. % of the maximum.
+    """
     n = max(len(ctrls), 1)
     width = 0.8 / n
+    top = 0.0  # highest bar, error bar or dot
     x = np.arange(len(seqs), dtype=float)
     for k, c in enumerate(ctrls):
-        means, singles, texts = [], [], []
+        means, errs, singles, texts = [], [], [], []  # per sequence
         for s in seqs:
             present = (s, c) in values  # absent: no such cell; present but NaN: "n/a"
             vals = [v for v in values.get((s, c), []) if math.isfinite(v)]
+            sp = [v for v in (spreads or {}).get((s, c), []) if math.isfinite(v)]
             means.append(float(np.mean(vals)) if vals else math.nan)
+            errs.append(float(np.mean(sp)) if vals and sp else 0.0)
             singles.append(vals)
-            texts.append(f"{means[-1]:.3g}" if vals else ("n/a" if present else ""))
+            pc = [v for v in (percent or {}).get((s, c), []) if math.isfinite(v)]
+            text = _fmt_value(means[-1]) if vals else ("n/a" if present else "")
+            if vals and pc:
+                text += f"\n({np.mean(pc):.1f} %)"
+            texts.append(text)
         xk = x - 0.4 + width * (k + 0.5)
         label = _CONTROLLER_NAMES.get(c.lower(), c)
-        bars = ax.bar(xk, np.nan_to_num(means), width * 0.92, label=label, color=f"C{k}")
-        ax.bar_label(
-            bars,
-            labels=texts,
-            fontsize=8,
-            padding=2,
+        yerr = errs if any(e > 0 for e in errs) else None
+        bars = ax.bar(
+            xk,
+            np.nan_to_num(means),
+            width * 0.92,
+            label=label,
+            color=f"C{k}",
+            yerr=yerr,
+            capsize=4 if yerr else 0,
+            error_kw={"elinewidth": 1.0},
         )
+        ax.bar_label(bars, labels=texts, fontsize=8, padding=2)
         for xi, vals in zip(xk, singles, strict=True):
             if len(vals) > 1:
                 ax.plot([xi] * len(vals), vals, "k.", ms=4, zorder=3)
+            top = max([top, *vals])
+        top = max([top] + [m + e for m, e in zip(means, errs, strict=True) if math.isfinite(m)])
     ax.set_xticks(x, seqs)
     ax.set_xlabel("sequence")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.set_ylim(bottom=0.0)
-    ax.margins(y=0.15)
+    # Room above the bars for their (up to two-line) labels.
+    ax.set_ylim(0.0, top * (1.3 if percent else 1.15) if top > 0 else 1.0)
     ax.grid(axis="x", visible=False)
     if legend:
         ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
@@ -821,6 +855,7 @@ def plot_comparison(
             )
         return out
 
+    has_pct = any("drive_effort_pct_of_max" in c for c in cells)
     matplotlib, Figure = _mpl()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -829,8 +864,17 @@ def plot_comparison(
     with matplotlib.rc_context(_rc()):
         fig = Figure(figsize=(1.5 * width + 1.5, 4.5), layout="constrained")
         ax1, ax2 = fig.subplots(1, 2)
-        _bars(ax1, seqs, ctrls, collect("rmse_mean_deg"), "steering RMSE (deg)", "mean RMSE", False)
-        _bars(ax2, seqs, ctrls, collect("rmse_max_deg"), "steering RMSE (deg)", "max RMSE")
+        for ax, key, what in ((ax1, "rmse_mean_deg", "mean"), (ax2, "rmse_max_deg", "max")):
+            _bars(
+                ax,
+                seqs,
+                ctrls,
+                collect(key),
+                "steering RMSE (deg)",
+                f"{what} RMSE",
+                legend=ax is ax2,
+                spreads=collect(f"{key}_spread"),
+            )
         fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
         written.append(_save(fig, out_dir, "compare_rmse", fmt, dpi))
 
@@ -842,6 +886,7 @@ def plot_comparison(
             collect("lateral_force_mean_n"),
             "mean |lateral force| (N), contact model",
             "Mean lateral wheel force, contact model (modelled, not measured)",
+            spreads=collect("lateral_force_mean_n_spread"),
         )
         written.append(_save(fig, out_dir, "compare_lateral_force", fmt, dpi))
 
@@ -852,7 +897,14 @@ def plot_comparison(
             ctrls,
             collect("drive_effort"),
             "drive effort (N·s), contact model",
-            "Drive effort ∫Σ(|F_long| + rolling resistance) dt, contact model (modelled)",
+            "Drive effort ∫Σ(|F_long| + rolling resistance) dt, contact model (modelled)"
+            + (
+                "\nlabels: N·s (% of the largest in its sequence, cf. paper Table III)"
+                if has_pct
+                else ""
+            ),
+            spreads=collect("drive_effort_spread"),
+            percent=collect("drive_effort_pct_of_max") if has_pct else None,
         )
         written.append(_save(fig, out_dir, "compare_drive_effort", fmt, dpi))
     return written

@@ -122,6 +122,8 @@ class MessageRecorder:
         ``write(topic, t, msg)``, e.g. ``LogWriter.write``.
     sequence : Sequence
         For the ``/events`` messages.
+    names : sequence of str
+        Wheel names, for ``/faults``.
     extra : list of callable, optional
         Further message producers ``f(record, write)`` (e.g. Foxglove channels).
     """
@@ -130,10 +132,12 @@ class MessageRecorder:
         self,
         write: Callable[[str, float, dict], None],
         sequence: Sequence,
+        names: list[str] | tuple[str, ...],
         extra: list[Callable[[StepRecord, Callable], None]] | None = None,
     ) -> None:
         self.write = write
         self.sequence = sequence
+        self.names = list(names)
         self.extra = extra or []
 
     def __call__(self, rec: StepRecord) -> None:
@@ -183,6 +187,13 @@ class MessageRecorder:
                     "qdot": _vec(p.qdot),
                 },
             )
+        if rec.estimate is not None:
+            e = rec.estimate
+            w("/icr/estimate", t, {"t": t, **_icr_fields(e.n), "chart": e.chart,
+                                   "q": _vec(e.q), "qdot": _vec(e.qdot),
+                                   "cov": _vec(rec.estimate_cov)})
+        for wheel, reason in rec.detections:
+            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
         w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse})
         w(
             "/contact/forces",

@@ -22,7 +22,7 @@ from .actuators import (
 )
 from .contact import drive_speeds_from_icr, icr_scale, integrate_pose, solve_contact
 from .controllers import ChartState, Controller, Measurement, Target
-from .model import Rover, Sequence
+from .model import FAULT_BLOCKED, FAULT_DROPOUT, FAULT_SLOW, Rover, Sequence
 
 ARRIVAL_ANGLE = math.radians(0.5)
 ARRIVAL_RATE = 0.005
@@ -70,6 +70,10 @@ class StepRecord:
         Contact-model body twist ``(v_x, v_y, omega_z)``, m/s, m/s, rad/s.
     pose : (3,) ndarray
         Odometry ``(x, y, yaw)`` in the world (odom) frame at ``t_end``, m, m, rad.
+    estimate : ChartState or None
+        The controller's ICR estimate this period, and ``estimate_cov`` (4, 4).
+    detections : tuple of (int, str)
+        Wheels the controller deactivated this period, with the reason.
     """
 
     t: float
@@ -93,6 +97,9 @@ class StepRecord:
     longitudinal: np.ndarray
     twist: np.ndarray
     pose: np.ndarray
+    estimate: ChartState | None = None
+    estimate_cov: np.ndarray | None = None
+    detections: tuple[tuple[int, str], ...] = ()
 
 
 @dataclass
@@ -115,6 +122,31 @@ class RunResult:
 def event_target(event_icr: tuple[float, float], speed: float, t: float) -> Target:
     """The controller's target for an event (homogeneous ICR, MATH.md §2)."""
     return Target(n=kin.icr_to_n(event_icr), speed=float(speed), t=float(t))
+
+
+def fault_effects(rover: Rover, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mechanism mobility and sensor availability of every wheel at time ``t``.
+
+    Returns
+    -------
+    mobility : (N,) ndarray
+        1 healthy, 0 blocked, ``rate_scale`` slow.
+    sensed : (N,) ndarray of bool
+        False inside a dropout window.
+    """
+    N = rover.n_wheels
+    mobility = np.ones(N)
+    sensed = np.ones(N, dtype=bool)
+    index = {name: i for i, name in enumerate(rover.wheel_names)}
+    for fault in rover.faults:
+        i = index[fault.wheel]
+        if fault.kind == FAULT_BLOCKED and t >= fault.t:
+            mobility[i] = 0.0
+        elif fault.kind == FAULT_SLOW and t >= fault.t:
+            mobility[i] = min(mobility[i], fault.rate_scale)
+        elif fault.kind == FAULT_DROPOUT and fault.t <= t < fault.until:
+            sensed[i] = False
+    return mobility, sensed
 
 
 def simulate(
@@ -167,6 +199,8 @@ def simulate(
     noise = rover.sensors
     completed = 0
     pose = np.zeros(3)
+    deactivations: list[dict] = []
+    active = np.ones(N, dtype=bool)
     for k in range(periods):
         if should_stop is not None and should_stop():
             break
@@ -181,8 +215,11 @@ def simulate(
             fired.append(next_event)
             next_event += 1
 
+        mobility, sensed = fault_effects(rover, t)
         measured_angle = state.angle + noise.angle_noise * rng.standard_normal(N)
         measured_rate = state.rate + noise.rate_noise * rng.standard_normal(N)
+        measured_angle = np.where(sensed, measured_angle, np.nan)
+        measured_rate = np.where(sensed, measured_rate, np.nan)
         measurement = Measurement(t, measured_angle, measured_rate)
         command = controller.step(measurement)
 
@@ -193,24 +230,31 @@ def simulate(
         )
         drive = drive_speeds_from_icr(P, steer_for_drive, icr, k_scale)
 
-        saturated = bool(np.any(command_infeasible(command.rate, state.profile_rate, limits, T)))
-        new_state = step_actuators(state, command.rate, limits, T)
-        metrics.add_motion(state, new_state)
+        active = np.ones(N, dtype=bool) if command.active is None else command.active
+        infeasible_cmd = command_infeasible(command.rate, state.profile_rate, limits, T)
+        saturated = bool(np.any(infeasible_cmd & active))
+        new_state = step_actuators(state, command.rate, limits, T, mobility=mobility)
+        # A faulty mechanism's abrupt stop is the fault's, not the controller's.
+        healthy = (mobility == 1.0) & active
+        metrics.add_motion(state, new_state, healthy)
         state = new_state
         # The drive speeds act on the wheels as they stand after the steering move.
         contact = solve_contact(P, state.angle, drive, rover.contact)
         pose = integrate_pose(pose, contact.twist, T)
         metrics.add_contact(contact.lateral, contact.drive_effort)
 
-        active = np.ones(N, dtype=bool)
-        fit_n = kin.fit_icr(P, state.angle, n0=fit_n, iterations=8)
-        rmse = kin.steering_rmse(P, state.angle, fit_n)
+        fit_n = kin.fit_icr(P[active], state.angle[active], n0=fit_n, iterations=8)
+        rmse = kin.steering_rmse(P[active], state.angle[active], fit_n)
+        if command.estimate is not None:
+            metrics.add_estimate(kin.sphere_distance(command.estimate.n, fit_n))
+        for wheel, _ in command.detections:
+            deactivations.append({"wheel": rover.wheel_names[wheel], "t": t})
         t_end = (k + 1) * T
         metrics.add_step(rmse, saturated, command.infeasible)
         if arrivals:
             arr = arrivals[-1]
-            if arr.arrival_s is None and _arrived(state, arr.target_angles):
-                arr.arrival_s = max(0.0, t_end - arr.t)
+            if arr.arrival_s is None and _arrived(state, arr.target_angles, active):
+                arr.arrival_s = round(max(0.0, t_end - arr.t), 9)
 
         record = StepRecord(
             t=t,
@@ -234,6 +278,9 @@ def simulate(
             longitudinal=contact.longitudinal,
             twist=contact.twist,
             pose=pose,
+            estimate=command.estimate,
+            estimate_cov=command.estimate_cov,
+            detections=command.detections,
         )
         if sink is not None:
             sink(record)
@@ -242,7 +289,7 @@ def simulate(
         completed += 1
 
     final_target = kin.steering_angles_from_n(P, target.n)
-    final_error = float(np.max(np.abs(state.angle - final_target)))
+    final_error = float(np.max(np.abs(state.angle - final_target)[active]))
     summary = metrics.summary()
     summary.update(
         controller=controller.name,
@@ -251,6 +298,7 @@ def simulate(
         periods=completed,
         duration_s=completed * T,
         final_error_deg=math.degrees(final_error),
+        deactivations=deactivations,
         arrivals=[
             {
                 "t": a.t,
@@ -276,10 +324,10 @@ def _safe_scale(n: np.ndarray, speed: float, mode: str) -> float:
         return 0.0
 
 
-def _arrived(state: ActuatorState, goal: np.ndarray) -> bool:
+def _arrived(state: ActuatorState, goal: np.ndarray, active: np.ndarray) -> bool:
     return bool(
-        np.all(np.abs(state.angle - goal) <= ARRIVAL_ANGLE)
-        and np.all(np.abs(state.rate) < ARRIVAL_RATE)
+        np.all(np.abs(state.angle - goal)[active] <= ARRIVAL_ANGLE)
+        and np.all(np.abs(state.rate)[active] < ARRIVAL_RATE)
     )
 
 
@@ -300,11 +348,21 @@ class _Metrics:
         self.lateral_sum = 0.0
         self.lateral_count = 0
         self.effort = 0.0
+        self.estimate_sum = 0.0
+        self.estimate_max = 0.0
+        self.estimate_count = 0
 
-    def add_motion(self, before: ActuatorState, after: ActuatorState) -> None:
-        self.rate_peak = max(self.rate_peak, float(np.max(np.abs(after.rate))))
-        accel = np.abs(after.rate - before.rate) / self.T
+    def add_motion(self, before: ActuatorState, after: ActuatorState, healthy) -> None:
+        if not np.any(healthy):
+            return
+        self.rate_peak = max(self.rate_peak, float(np.max(np.abs(after.rate[healthy]))))
+        accel = np.abs(after.rate[healthy] - before.rate[healthy]) / self.T
         self.accel_peak = max(self.accel_peak, float(np.max(accel)))
+
+    def add_estimate(self, distance: float) -> None:
+        self.estimate_sum += distance
+        self.estimate_max = max(self.estimate_max, distance)
+        self.estimate_count += 1
 
     def add_contact(self, lateral: np.ndarray, effort: np.ndarray) -> None:
         self.lateral_sum += float(np.sum(np.abs(lateral)))
@@ -320,7 +378,13 @@ class _Metrics:
 
     def summary(self) -> dict:
         mean = self.rmse_sum / self.steps if self.steps else 0.0
-        return {
+        extra = {}
+        if self.estimate_count:
+            extra["estimate_error"] = {
+                "mean": self.estimate_sum / self.estimate_count,
+                "max": self.estimate_max,
+            }
+        return extra | {
             "steering_rmse_deg": {"mean": math.degrees(mean), "max": math.degrees(self.rmse_max)},
             "limits": {
                 "max_rate_ratio": self.rate_peak / self.max_rate,

@@ -353,10 +353,13 @@ def test_truncated_log_still_plots(tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
     from icrsync_cli import plotting
+    from icrsync_cli.logio import LogTruncatedWarning
 
-    run = plotting._load(cut)
+    with pytest.warns(LogTruncatedWarning):  # left to the caller to report
+        run = plotting._load(cut)
     assert run.truncated and len(run.t_angle) > 0
-    paths = plot_logs([cut], tmp_path / "fig")
+    with pytest.warns(LogTruncatedWarning):
+        paths = plot_logs([cut], tmp_path / "fig")
     assert len(paths) == 5
 
 
@@ -436,6 +439,21 @@ def test_comparison_none_and_duplicates(tmp_path):
     cells.append({**cells[1], "rmse_mean_deg": 0.9})  # a second seed of one cell
     paths = plot_comparison(cells, tmp_path / "cmp", fmt="svg")
     assert all(p.read_bytes().startswith(b"<?xml") for p in paths)
+
+
+def test_comparison_spreads_and_percent(tmp_path):
+    """Cells as reporting.comparison_cells writes them: *_spread and % of max."""
+    cells = [
+        {
+            **c,
+            "rmse_mean_deg_spread": 0.1,
+            "drive_effort_spread": 5.0,
+            "drive_effort_pct_of_max": 100.0 * c["drive_effort"] / 420.0,
+        }
+        for c in _cells()
+    ]
+    paths = plot_comparison(cells, tmp_path / "cmp", fmt="pdf")
+    assert [p.read_bytes()[:4] for p in paths] == [b"%PDF"] * 3
 
 
 def test_comparison_errors(tmp_path):
