@@ -14,8 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import __version__
-from . import foxglove
+from . import __version__, foxglove
 from . import kinematics as kin
 from .model import Rover, Sequence
 from .simulation import StepRecord
