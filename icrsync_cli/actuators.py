@@ -148,9 +148,18 @@ def ramp_command(
 def ramp_reachable(
     delta_s: np.ndarray, omega_n: np.ndarray, limits: SteeringLimits, T: float
 ) -> np.ndarray:
-    """Whether eq. 9 can cover ``delta_s`` exactly in one period, (N,) bool."""
+    """Whether eq. 9 covers ``delta_s`` exactly in one period, (N,) bool.
+
+    The ramp must reach the covering speed within the period
+    (``|Δs - ω_n T| <= A_max T² / 2``) and that speed must not exceed ``Omega_max``.
+    """
     excess = delta_s - omega_n * T
-    return np.abs(excess) <= 0.5 * limits.max_accel * T * T * (1.0 + 1e-9)
+    within_ramp = np.abs(excess) <= 0.5 * limits.max_accel * T * T * (1.0 + 1e-9)
+    sigma = np.where(excess >= 0.0, 1.0, -1.0)
+    A = sigma * limits.max_accel
+    rad = np.maximum(T * T - 2.0 * excess / A, 0.0)
+    omega_c = omega_n + A * (T - np.sqrt(rad))
+    return within_ramp & (np.abs(omega_c) <= limits.max_rate * (1.0 + 1e-9))
 
 
 def rest_to_rest_time(delta_s: np.ndarray, limits: SteeringLimits) -> float:

@@ -8,6 +8,7 @@ current target and gets a ``Command`` back. Nothing here does I/O.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -15,12 +16,25 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import ramp_command
-from .estimation import DriveObserver
+from .estimation import DriveObserver, FaultDetector, IcrEKF, default_process_noise
 from .model import POINT_TURN, Rover
 
 SATURATION_POLYGON = "polygon"
 SATURATION_PAPER = "paper"
 SATURATIONS = (SATURATION_POLYGON, SATURATION_PAPER)
+
+#: Periods ahead at which SM checks the wheel rates of its desired ICR velocity.
+LOOKAHEAD_STEPS = (2, 4, 8, 12)
+
+#: Samples of the straight chart path used to measure each wheel's remaining travel.
+TRAVEL_SAMPLES = 9
+
+#: Mean NIS per degree of freedom above which a failing chi-square test counts as
+#: divergence.
+DIVERGENCE_NIS_RATIO = 4.0
+
+#: 1-sigma uncertainty of the steering angles right after homing, rad.
+HOMED_ANGLE_STD = 1e-4
 
 
 @dataclass(frozen=True)
@@ -273,11 +287,29 @@ class SMOptions:
     braking : float
         Fraction of the (reduced) acceleration limit planned for braking onto the
         target (polygon variant only); the rest absorbs the ``g`` term.
+    estimator : bool
+        Feed back the EKF estimate of the ICR (paper §III-A, the default), or the
+        controller's own plan (exact only without noise).
+    fault_detection : bool
+        Deactivate a wheel whose angle persistently disagrees with the estimated
+        ICR (needs the estimator).
+    process_accel_std : float
+        White-acceleration process noise of the EKF, chart units per s^2. The
+        prediction is the controller's own plan, which the ramped drives follow
+        exactly, so it is small: a large value lets sensor noise into the plan and
+        asks the drives for accelerations they do not have.
+    divergence_threshold : float
+        Chi-square probability of the windowed NIS above which the filter counts
+        as diverged and is re-initialized (§III-B).
     """
 
     saturation: str = SATURATION_POLYGON
     margin: float = 0.1
     braking: float = 0.7
+    estimator: bool = True
+    fault_detection: bool = True
+    process_accel_std: float = 0.002
+    divergence_threshold: float = 1.0 - 1e-9
 
 
 class SynchronizedController:
@@ -315,8 +347,34 @@ class SynchronizedController:
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
         q = kin.q_from_n(target.n, self.chart)
         self.state = ChartState(self.chart, q, np.zeros(2))
-        R = self.rover.sensors.angle_noise**2
-        self.observer = DriveObserver(initial_angles, self.limits, self.T, R)
+        noise = self.rover.sensors
+        # The run starts from the homed, aligned steering (the drives' own encoders
+        # after homing), so the observer starts from it with a small variance.
+        self.observer = DriveObserver(
+            initial_angles, self.limits, self.T, noise.angle_noise**2,
+            initial_variance=HOMED_ANGLE_STD**2,
+        )
+        self.ekf = None
+        self.detector = None
+        self.reinitializations = 0
+        self._nis_ratio: deque[float] = deque(maxlen=5)
+        if self.options.estimator:
+            # Eq. 9 meets the planned angle at the end of each period but not the
+            # planned rate: the ramp leaves a rate ripple of up to A_max T / 2 and an
+            # angle ripple of A_max T² / 8 inside the period. Below those the
+            # measurement model is not exact, so they floor R.
+            ripple_rate = 0.5 * self.limits.max_accel * self.T
+            ripple_angle = 0.125 * self.limits.max_accel * self.T**2
+            self.ekf = IcrEKF(
+                self.positions,
+                self.chart,
+                self.T,
+                max(noise.angle_noise, ripple_angle) ** 2,
+                max(noise.rate_noise, ripple_rate) ** 2,
+                default_process_noise(self.chart, self.T, self.options.process_accel_std),
+            )
+            if self.options.fault_detection:
+                self.detector = FaultDetector(self.rover.n_wheels, noise.angle_noise)
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -327,7 +385,13 @@ class SynchronizedController:
 
     def step(self, measurement: Measurement) -> Command:
         angle_now = self.observer.update(measurement.angle)
-        state = self.state
+        detections: tuple[tuple[int, str], ...] = ()
+        estimate = cov = None
+        if self.ekf is not None:
+            estimate, cov, detections = self._estimate(measurement)
+            state = estimate
+        else:
+            state = self.state
         a, infeasible = self._acceleration(state)
         qdot_next = state.qdot + self.T * a
         if self.options.saturation == SATURATION_PAPER:
@@ -339,13 +403,74 @@ class SynchronizedController:
         rate = np.where(self.active, rate, 0.0)
         self.observer.predict(rate)
         self.state = plan
+        if self.ekf is not None:
+            # The prediction is the controller's plan (paper §III-A).
+            self.ekf.predict(np.concatenate([q_next, qdot_next]))
         return Command(
             rate=rate,
             angle=np.where(self.active, planned, np.nan),
-            icr=plan.n,
+            icr=(estimate or plan).n,
             plan=plan,
             infeasible=infeasible,
+            active=self.active.copy(),
+            estimate=estimate,
+            estimate_cov=cov,
+            detections=detections,
         )
+
+    def _initialize(self, measurement: Measurement, usable: np.ndarray, near: np.ndarray) -> None:
+        """§III-B initialization, keeping the previous state if the data cannot give one.
+
+        A fit that lands on a wheel or (in point turn) at infinity has no finite
+        chart state; the filter then carries on from its prediction.
+        """
+        if np.count_nonzero(usable) < 2:
+            return
+        previous = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.initialized)
+        try:
+            x = self.ekf.initialize(measurement.angle, measurement.rate, usable, near=near)
+            ok = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(self.ekf.P)))
+        except (ValueError, np.linalg.LinAlgError):
+            ok = False
+        if not ok and previous[2]:
+            self.ekf.set_state(previous[0], previous[1])
+
+    def _estimate(self, measurement: Measurement):
+        """EKF update (or §III-B initialization) and fault detection."""
+        ekf = self.ekf
+        z = np.concatenate([measurement.angle, measurement.rate])
+        usable = self.active & np.isfinite(measurement.angle) & np.isfinite(measurement.rate)
+        if not ekf.initialized:
+            self._initialize(measurement, usable, self.state.q)
+        else:
+            ekf.update(z, self.active)
+            if ekf.dof:
+                self._nis_ratio.append(ekf.nis / ekf.dof)
+            # Diverged: the windowed NIS fails the chi-square test *and* is several
+            # times its expectation. The drives' own small corrections and the ramp
+            # ripple are not in the measurement model, so the test alone fires on a
+            # healthy filter, and every re-initialization jolts the plan.
+            if (
+                ekf.diverged(self.options.divergence_threshold)
+                and len(self._nis_ratio) == self._nis_ratio.maxlen
+                and float(np.mean(self._nis_ratio)) > DIVERGENCE_NIS_RATIO
+            ):
+                self.reinitializations += 1
+                self._nis_ratio.clear()
+                self._initialize(measurement, usable, self.state.q)
+        if not ekf.initialized:
+            return None, None, ()
+        detections = ()
+        if self.detector is not None:
+            expected = kin.steering_angles(self.positions, ekf.q, self.chart)
+            wheel = self.detector.update(measurement.angle - expected, self.active)
+            if wheel is not None:
+                self.active[wheel] = False
+                detections = ((wheel, self.detector.reason),)
+                # Re-fit without the wheel, so its pull on the estimate goes at once.
+                self._initialize(measurement, usable & self.active, ekf.q)
+        estimate = ChartState(self.chart, ekf.q.copy(), ekf.qdot.copy())
+        return estimate, ekf.P.copy(), detections
 
     # -- internals ---------------------------------------------------------
     def _acceleration(self, state: ChartState) -> tuple[np.ndarray, bool]:
@@ -384,17 +509,47 @@ class SynchronizedController:
         # Each wheel must also be able to stop on its target angle: cap its implied
         # rate at the braking speed sqrt(2 A |Δs|), as a ramped drive's own trapezoid
         # does (MATH.md §7), so the P-controller's tail does not overshoot.
-        remaining = self._target_angles[self.active] - kin.steering_angles(P, state.q, self.chart)
-        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * np.abs(remaining)))
+        # "Remaining" is the angle each wheel still turns along the straight chart
+        # path to the target (its total variation), not the plain difference: a
+        # wheel that must swing out and back would otherwise stall the whole ICR.
+        remaining = self._remaining_travel(P, state.q)
+        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * remaining))
         implied = np.abs(J1 @ v_des)
+        # Look ahead along the desired velocity too: where J grows along the path
+        # (the ICR passing near a wheel) the speed must come down before the wheel
+        # rate does, since braking takes Omega_max / A_max (about 5 s here). The
+        # look-ahead uses the speed the wheels allow now and stops at the target.
+        speed = float(np.linalg.norm(v_des))
+        if speed > 0.0:
+            reachable = speed * min(1.0, float(np.min(cap / np.maximum(implied, 1e-300))))
+            distance = float(np.linalg.norm(self.target_q - state.q))
+            heading = v_des / speed
+            for k in LOOKAHEAD_STEPS:
+                ahead = min(k * self.T * reachable, distance)
+                Jk = kin.jacobian(P, state.q + ahead * heading, self.chart)
+                implied = np.maximum(implied, np.abs(Jk @ v_des))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(implied > cap, cap / implied, 1.0)
         v_des = v_des * float(np.min(ratio))
         a_des = g_ka * (v_des - state.qdot)
-        G = np.vstack([J, -J, self.T * J1, -self.T * J1])
-        h = np.concatenate([A - g, A + g, Om - J1v, Om + J1v])
+        G_accel = np.vstack([J, -J])
+        h_accel = np.concatenate([A - g, A + g])
+        G = np.vstack([G_accel, self.T * J1, -self.T * J1])
+        h = np.concatenate([h_accel, Om - J1v, Om + J1v])
         a, feasible = project_to_polygon(a_des, G, h)
+        if not feasible:
+            # Keep the acceleration limit, which the drives cannot exceed, and let the
+            # speed use its margin: the least violation of all constraints at once
+            # would disregard a_des and can steer the ICR toward a frontier.
+            a, _ = project_to_polygon(a_des, G_accel, h_accel)
         return a, not feasible
+
+    def _remaining_travel(self, P: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Total angle each wheel turns along the straight chart path to the target."""
+        lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
+        qs = q[None, :] + lam[:, None] * (self.target_q - q)[None, :]
+        angles = np.array([kin.steering_angles(P, qi, self.chart) for qi in qs])
+        return np.sum(np.abs(np.diff(angles, axis=0)), axis=0)
 
     def _scale_velocity(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """The paper's post-hoc speed scaling (§II-A): exact since eq. 3 is linear."""

@@ -43,6 +43,8 @@ class DriveObserver:
         Angle measurement variance, rad^2. Zero means the sensors are exact.
     Q : float
         Angle process variance per period, rad^2 (model error of the drive).
+    initial_variance : float, optional
+        Variance of ``initial_angle``, rad^2; default ``R`` (a first measurement).
     """
 
     def __init__(
@@ -52,6 +54,7 @@ class DriveObserver:
         T: float,
         R: float,
         Q: float = (2e-5) ** 2,
+        initial_variance: float | None = None,
     ) -> None:
         self.angle = np.asarray(initial_angle, dtype=float).copy()
         self.profile_rate = np.zeros_like(self.angle)
@@ -59,7 +62,7 @@ class DriveObserver:
         self.T = T
         self.R = float(R)
         self.Q = float(Q)
-        self.P = np.full_like(self.angle, self.R)
+        self.P = np.full_like(self.angle, self.R if initial_variance is None else initial_variance)
 
     def update(self, measured_angle: np.ndarray) -> np.ndarray:
         """Correct with measured angles (NaN entries are skipped); returns the estimate."""
@@ -359,6 +362,9 @@ class IcrEKF:
         self._x = x.copy()
         self._P = 0.5 * (P + P.T)
         self._history.clear()
+        self._last = None
+        self.nis = math.nan
+        self.dof = 0
         self.initialized = True
 
     # -- measurement model ----------------------------------------------------
@@ -452,13 +458,18 @@ class IcrEKF:
         y[:N] = kin.wrap_axis(z[:N] - np.arctan2(Z.imag, Z.real))
         y[N:] = z[N:] - rate_pred
         ok = np.isfinite(y)
-        # A wheel the ICR sits on has no defined angle (Z = 0 makes its rate NaN).
-        wheel_ok = np.isfinite(rate_pred)
         if active is not None:
-            wheel_ok &= np.asarray(active, dtype=bool)
-        ok[:N] &= wheel_ok
-        ok[N:] &= wheel_ok
-        m = int(np.count_nonzero(ok))
+            active = np.asarray(active, dtype=bool)
+        if ok.all() and (active is None or active.all()):
+            m = 2 * N  # the common case: every row usable
+        else:
+            # A wheel the ICR sits on has no defined angle (Z = 0 makes its rate NaN).
+            wheel_ok = np.isfinite(rate_pred)
+            if active is not None:
+                wheel_ok &= active
+            ok[:N] &= wheel_ok
+            ok[N:] &= wheel_ok
+            m = int(np.count_nonzero(ok))
         self.dof = m
         if m < 2 * N:
             y = np.where(ok, y, 0.0)
@@ -573,3 +584,74 @@ class IcrEKF:
         total = sum(n for n, _ in self._history)
         dof = sum(d for _, d in self._history)
         return total > chi2_quantile(float(threshold), dof)
+
+
+class FaultDetector:
+    """Finds a wheel whose angle persistently disagrees with the estimated ICR.
+
+    Each period the residual ``r_i = wrap(z_i - s_i(q̂))`` of every active wheel
+    with a measurement enters a sliding window. A wheel is flagged when the sum of
+    ``(r_i / sigma)²`` over its window exceeds the chi-square quantile
+    ``1 - false_alarm`` for the number of samples in it, with
+    ``sigma² = angle_noise² + floor²`` (the floor absorbs model mismatch when the
+    sensors are exact). Only the worst wheel is flagged per period, and every
+    window is then cleared, because one faulty wheel also drags the estimate and
+    so the other wheels' residuals.
+
+    Parameters
+    ----------
+    n_wheels : int
+    angle_noise : float
+        1-sigma angle noise, rad.
+    window : int
+        Periods in the window.
+    floor : float
+        rad.
+    false_alarm : float
+        Per-window false-alarm probability of a healthy wheel.
+    min_active : int
+        Never deactivate below this many wheels.
+    """
+
+    def __init__(
+        self,
+        n_wheels: int,
+        angle_noise: float,
+        window: int = 10,
+        floor: float = 0.004,
+        false_alarm: float = 1e-9,
+        min_active: int = 3,
+    ) -> None:
+        self.sigma2 = angle_noise**2 + floor**2
+        self.window = window
+        self.false_alarm = false_alarm
+        self.min_active = min_active
+        self.buffer = np.full((window, n_wheels), np.nan)
+        self.k = 0
+        self.reason = ""
+        self._quantiles = {m: chi2_quantile(1.0 - false_alarm, m) for m in range(1, window + 1)}
+
+    def update(self, residual: np.ndarray, active: np.ndarray) -> int | None:
+        """Add one period's residuals (rad, NaN where missing); return a wheel or None."""
+        r = kin.wrap_axis(np.where(np.isfinite(residual), residual, 0.0))
+        r = np.where(np.isfinite(residual) & active, r, np.nan)
+        self.buffer[self.k % self.window] = r * r / self.sigma2
+        self.k += 1
+        if self.k < self.window or np.count_nonzero(active) <= self.min_active:
+            return None
+        counts = np.sum(np.isfinite(self.buffer), axis=0)
+        stats = np.nansum(self.buffer, axis=0)
+        limit = np.array([self._quantiles.get(int(c), np.inf) for c in counts])
+        exceed = np.where(active & (counts >= self.window // 2), stats / limit, 0.0)
+        worst = int(np.argmax(exceed))
+        if exceed[worst] <= 1.0:
+            return None
+        rms = math.degrees(math.sqrt(stats[worst] * self.sigma2 / counts[worst]))
+        self.reason = (
+            f"angle disagrees with the estimated ICR: rms residual {rms:.2f}° over "
+            f"{int(counts[worst])} periods (gate {math.degrees(math.sqrt(self.sigma2)):.2f}° "
+            "per sample)"
+        )
+        self.buffer[:] = np.nan
+        self.k = 0
+        return worst

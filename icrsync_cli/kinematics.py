@@ -611,8 +611,11 @@ def steering_rmse(positions: np.ndarray, angles: np.ndarray, n: np.ndarray) -> f
 
 
 def sphere_distance(n1: np.ndarray, n2: np.ndarray) -> float:
-    """Angle in rad between two projective points on the unit sphere (``n ~ -n``)."""
+    """Angle in rad between two projective points on the unit sphere (``n ~ -n``).
+
+    ``atan2(|a × b|, |a · b|)`` stays accurate for small angles, where ``acos`` of a
+    dot product near 1 loses half the digits.
+    """
     a = np.asarray(n1, float) / np.linalg.norm(n1)
     b = np.asarray(n2, float) / np.linalg.norm(n2)
-    c = min(1.0, abs(float(a @ b)))
-    return math.acos(c)
+    return math.atan2(float(np.linalg.norm(np.cross(a, b))), abs(float(a @ b)))

@@ -341,6 +341,18 @@ def test_inactive_wheel_is_the_same_as_its_entries_missing():
     assert a.dof == 10 and not a.used_rows[2] and not a.used_rows[8]
 
 
+def test_wheel_under_the_icr_is_left_out():
+    """MATH.md §1: s_i is undefined where the ICR sits on wheel i, so its rows are unused."""
+    ekf = make_filter()
+    z = ekf.measurement(np.array([0.0, 0.5, 0.01, 0.0]))
+    ekf.set_state(np.array([0.0, 0.6, 0.01, 0.0]), np.eye(4) * 1e-3)  # on wheel CL
+    with np.errstate(all="ignore"):
+        ekf.update(z)
+    assert ekf.dof == 10 and not ekf.used_rows[2] and not ekf.used_rows[8]
+    assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))
+    assert abs(ekf.q[1] - 0.5) < 0.01
+
+
 @pytest.mark.parametrize(
     ("chart", "r_angle", "r_rate"),
     [

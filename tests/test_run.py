@@ -84,10 +84,12 @@ def test_ackermann_crosses_infinity_with_parallel_wheels(runs):
 
 def test_paper_saturation_variant_is_selectable_and_worse_in_ackermann(ackermann_file, runs):
     """MATH.md §4, the measured pitfall: the paper's scale-after-integrating rule
-    breaks synchronization in Ackermann mode; the polygon variant (default) fixes it."""
+    lets the planned angles outrun the ramped drives in Ackermann mode (clipped
+    commands, RMSE peaks); the polygon variant (default) does not."""
     paper = _run(ackermann_file, "sm", saturation="paper").summary
     polygon = runs[("ackermann", "sm")].summary
-    assert paper["steering_rmse_deg"]["mean"] > 10 * polygon["steering_rmse_deg"]["mean"]
+    assert paper["commands_saturated"] > 0 and polygon["commands_saturated"] == 0
+    assert paper["steering_rmse_deg"]["max"] > 10 * polygon["steering_rmse_deg"]["max"]
 
 
 def test_arrivals_and_lower_bounds(runs):

@@ -1,0 +1,932 @@
+"""Parameter sweeps: many runs over drawn rover parameters, in parallel, as one table.
+
+Edge layer (no click). The CLI's ``icrsync sweep`` parses its options with
+:func:`parse_vary`, plans with :func:`plan_sweep`, runs with :func:`execute_sweep`
+(a local process pool, or a Dask cluster given by its scheduler address), writes
+:func:`write_rows` and prints :func:`interval_table`.
+
+Reproducibility
+---------------
+:func:`plan_sweep` draws everything from ONE ``numpy.random.default_rng(seed)``: for
+run ``i`` = 0, 1, ... it draws each ``--vary`` value in the order given
+(``Generator.uniform(lo, hi)``), then the run's simulation seed
+(``Generator.integers(2**63 - 1)``). Every controller is run on the same drawn rover
+and seed (a paired comparison), and the first ``k`` runs of a plan do not depend on
+how many runs follow. A row depends only on its task, so the local pool, the
+in-process loop and a Dask cluster give the same rows on the same software stack.
+
+Rows
+----
+One row per (run, controller), columns in this order: ``run``, ``controller``,
+``seed``, each varied key (named as written, e.g. ``sensors.angle_noise``), the
+metrics of :data:`METRIC_COLUMNS`, the other flat numbers of the summary in
+alphabetical order (e.g. ``estimate_error_mean``), and ``error`` (None, or the
+message of a run that became non-finite; its metrics are then None).
+:func:`execute_sweep` gives every row the same columns, None where a controller
+does not report one.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import math
+import os
+import re
+import statistics
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .config import ConfigError, rover_from_dict
+from .controllers import CONTROLLERS
+from .experiment import NonFiniteError, RunRequest, execute
+from .model import Rover, Sequence
+from .recording import rover_to_dict
+from .reporting import arrival_ratios, unreached
+
+__all__ = [
+    "METRIC_COLUMNS",
+    "VARY_KEYS",
+    "SweepError",
+    "Task",
+    "Vary",
+    "execute_sweep",
+    "interval_table",
+    "normalize_rows",
+    "parse_vary",
+    "plan_sweep",
+    "read_rows",
+    "run_task",
+    "write_rows",
+]
+
+#: Rover-file keys that ``--vary`` accepts, besides ``faults[i].t``.
+VARY_KEYS = (
+    "sensors.angle_noise",
+    "sensors.rate_noise",
+    "controller.kv",
+    "controller.ka",
+    "controller.repulsion",
+    "steering.max_rate",
+    "steering.max_accel",
+    "contact.lateral_stiffness",
+    "contact.longitudinal_stiffness",
+    "contact.rolling_resistance",
+)
+_FAULT_KEY_RE = re.compile(r"faults\[(\d+)\]\.t")
+_FAULT_ANY_RE = re.compile(r"faults\[(.*)\](?:\.(.*))?")
+
+#: Identity columns of a row.
+ID_COLUMNS = ("run", "controller", "seed")
+
+#: Summary metrics of every row, in column order.
+METRIC_COLUMNS = (
+    "rmse_mean_deg",
+    "rmse_max_deg",
+    "max_rate_ratio",
+    "max_accel_ratio",
+    "commands_saturated",
+    "plan_infeasible",
+    "final_error_deg",
+    "lateral_force_mean_n",
+    "drive_effort",
+    "arrival_ratio_mean",
+    "transitions_timed",
+    "transitions_unreached",
+)
+
+# Summary paths of the metrics above that are copied as they are.
+_SUMMARY_PATHS = {
+    "rmse_mean_deg": ("steering_rmse_deg", "mean"),
+    "rmse_max_deg": ("steering_rmse_deg", "max"),
+    "max_rate_ratio": ("limits", "max_rate_ratio"),
+    "max_accel_ratio": ("limits", "max_accel_ratio"),
+    "commands_saturated": ("commands_saturated",),
+    "plan_infeasible": ("plan_infeasible",),
+    "final_error_deg": ("final_error_deg",),
+    "lateral_force_mean_n": ("lateral_force_n", "mean"),
+    "drive_effort": ("drive_effort",),
+}
+_CONSUMED = {path for path in _SUMMARY_PATHS.values()} | {("seed",)}
+
+#: Row columns that are bookkeeping, not metrics: left out of :func:`interval_table`.
+_NOT_METRICS = {"run", "controller", "seed", "error", "periods", "duration_s"}
+
+_SEED_BOUND = 2**63 - 1
+
+
+class SweepError(Exception):
+    """A problem with a sweep's options, with the key or option it concerns.
+
+    Parameters
+    ----------
+    key : str
+        The ``--vary`` key (``sensors.angle_noise``), or an option such as
+        ``--scheduler``; ``""`` when nothing narrower applies.
+    message : str
+        What is wrong and what to do.
+
+    Notes
+    -----
+    ``str(err)`` is one line, ``"{key}: {message}"`` (or the message alone).
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = " ".join(str(key).split())
+        self.message = " ".join(str(message).split())
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        return f"{self.key}: {self.message}" if self.key else self.message
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.key, self.message))
+
+
+# ---------------------------------------------------------------------------------------
+# --vary KEY=LO:HI
+
+
+@dataclass(frozen=True)
+class Vary:
+    """One varied rover parameter: drawn uniformly from ``[lo, hi]``.
+
+    ``key`` is the dotted rover-file path (``steering.max_rate``, ``faults[0].t``),
+    in the file's units (SI, radians).
+    """
+
+    key: str
+    lo: float
+    hi: float
+
+    @property
+    def fault_index(self) -> int | None:
+        """``i`` of a ``faults[i].t`` key, else None."""
+        m = _FAULT_KEY_RE.fullmatch(self.key)
+        return int(m.group(1)) if m else None
+
+
+def _is_vary_key(key: str) -> bool:
+    return key in VARY_KEYS or _FAULT_KEY_RE.fullmatch(key) is not None
+
+
+def _canonical_key(raw: str) -> str:
+    key = "".join(raw.split())
+    m = _FAULT_ANY_RE.fullmatch(key)
+    if m is None:
+        if key in VARY_KEYS:
+            return key
+        hint = difflib.get_close_matches(key, [*VARY_KEYS, "faults[0].t"], n=1, cutoff=0.6)
+        if not hint:
+            lowered = {k.lower(): k for k in VARY_KEYS}
+            hint = [lowered[key.lower()]] if key.lower() in lowered else []
+        did = f"; did you mean {hint[0]!r}?" if hint else ""
+        raise SweepError(
+            key or raw,
+            f"unknown key{did} (keys: {', '.join(VARY_KEYS)}, faults[i].t)",
+        )
+    index, attr = m.group(1), m.group(2)
+    if not index.isdigit():
+        raise SweepError(
+            key, f"fault index {index!r} must be a whole number >= 0, as in faults[0].t"
+        )
+    if attr != "t":
+        raise SweepError(key, f"only fault times can be varied: write faults[{int(index)}].t (s)")
+    return f"faults[{int(index)}].t"
+
+
+def _bound(text: str, which: str, key: str) -> float:
+    text = text.strip()
+    try:
+        value = float(text)
+    except ValueError:
+        raise SweepError(key, f"{which} {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise SweepError(key, f"{which} must be a finite number, got {text}")
+    return value
+
+
+def parse_vary(spec: str) -> Vary:
+    """Parse one ``--vary KEY=LO:HI``.
+
+    Parameters
+    ----------
+    spec : str
+        ``KEY=LO:HI`` with a key of :data:`VARY_KEYS` or ``faults[i].t`` and finite
+        numbers ``LO <= HI`` (``LO == HI`` holds the value fixed).
+
+    Returns
+    -------
+    Vary
+
+    Raises
+    ------
+    SweepError
+        For a malformed spec, an unknown key (with a did-you-mean), a bound that is
+        not a finite number, or ``LO > HI``. Whether the range suits the rover (say
+        ``steering.max_rate`` must be > 0, or the rover has no ``faults[2]``) is
+        checked by :func:`plan_sweep`.
+    """
+    if "=" not in spec:
+        raise SweepError(spec.strip(), "expected KEY=LO:HI, for example sensors.angle_noise=0:0.01")
+    raw_key, _, rng = spec.partition("=")
+    key = _canonical_key(raw_key)
+    parts = rng.split(":")
+    if len(parts) != 2 or not all(p.strip() for p in parts):
+        raise SweepError(key, f"expected a range LO:HI after '=', got {rng.strip()!r}")
+    lo = _bound(parts[0], "LO", key)
+    hi = _bound(parts[1], "HI", key)
+    if lo > hi:
+        raise SweepError(key, f"LO ({parts[0].strip()}) must not exceed HI ({parts[1].strip()})")
+    return Vary(key, lo, hi)
+
+
+# ---------------------------------------------------------------------------------------
+# Planning
+
+
+@dataclass(frozen=True)
+class Task:
+    """One simulation of a sweep; picklable, and all a worker needs.
+
+    Attributes
+    ----------
+    run : int
+        Run index; every controller of a run shares ``rover``, ``params`` and ``seed``.
+    controller : str
+        ``sm`` or ``nm``.
+    seed : int
+        Simulation seed (``RunRequest.seed``).
+    params : dict
+        Drawn value of each varied key, in ``--vary`` order.
+    sequence, rover : Sequence, Rover
+        Validated inputs; ``rover`` already carries the drawn values.
+    options : dict
+        Controller options (``RunRequest.options``).
+    log : Path or None
+        MCAP log to write; None writes none.
+    """
+
+    run: int
+    controller: str
+    seed: int
+    params: dict = field(hash=False)
+    sequence: Sequence
+    rover: Rover
+    options: dict = field(default_factory=dict, hash=False)
+    log: Path | None = None
+
+
+def _with_values(rover: Rover, values: dict[str, float], source: str) -> Rover:
+    """``rover`` with ``values`` set, re-validated through the rover-file reader."""
+    d = rover_to_dict(rover)
+    for key, value in values.items():
+        m = _FAULT_KEY_RE.fullmatch(key)
+        if m is not None:
+            d["faults"][int(m.group(1))]["t"] = float(value)
+        else:
+            section, name = key.split(".")
+            d[section][name] = float(value)
+    return rover_from_dict(d, source)
+
+
+def _check_ranges(rover: Rover, varies: list[Vary]) -> None:
+    seen: set[str] = set()
+    for v in varies:
+        if not _is_vary_key(v.key):
+            raise SweepError(v.key, "unknown key; build Vary values with parse_vary")
+        if v.key in seen:
+            raise SweepError(v.key, "is varied twice; give each key one --vary")
+        seen.add(v.key)
+        i = v.fault_index
+        if i is not None and i >= len(rover.faults):
+            have = (
+                f"has {len(rover.faults)} fault(s), faults[0] to faults[{len(rover.faults) - 1}]"
+                if rover.faults
+                else "has no faults"
+            )
+            raise SweepError(v.key, f"the rover {have}")
+        # Every bound of the rover file is an interval and only fault times interact
+        # (with the fault's fixed `until`), so valid ends mean every draw is valid.
+        for which, value in (("LO", v.lo), ("HI", v.hi)):
+            try:
+                _with_values(rover, {v.key: value}, "<sweep>")
+            except ConfigError as err:
+                raise SweepError(
+                    v.key, f"{which} = {value!r} is not a valid value: {err.message}"
+                ) from None
+
+
+def plan_sweep(
+    sequence: Sequence,
+    rover: Rover,
+    controllers: list[str],
+    runs: int,
+    varies: list[Vary],
+    seed: int,
+    *,
+    logs: Path | None = None,
+    options: dict | None = None,
+) -> list[Task]:
+    """Draw every run's parameters and seed and list the tasks, run by run.
+
+    Parameters
+    ----------
+    sequence, rover : Sequence, Rover
+        Validated inputs (``config.load_sequence``).
+    controllers : list of str
+        Controllers to run on every drawn rover, in row order; duplicates are dropped.
+    runs : int
+        Number of draws, >= 1.
+    varies : list of Vary
+        Varied keys; none gives a Monte-Carlo over the sensor-noise seed alone.
+    seed : int
+        Seed of the one ``numpy.random.Generator`` everything is drawn from.
+    logs : Path, optional
+        Directory for one MCAP log per task,
+        ``<sequence name>_run<i>_<controller>.mcap``; None writes no logs.
+    options : dict, optional
+        Controller options passed to every run.
+
+    Returns
+    -------
+    list of Task
+        ``runs * len(controllers)`` tasks ordered by (run, controller).
+
+    Raises
+    ------
+    SweepError
+        Unknown controller, ``runs < 1``, a key varied twice, a fault index the rover
+        does not have, or a range end the rover file would refuse.
+    """
+    ctrls = list(dict.fromkeys(controllers))
+    if not ctrls:
+        raise SweepError("--controller", "give at least one controller")
+    for c in ctrls:
+        if c not in CONTROLLERS:
+            raise SweepError(
+                "--controller", f"unknown controller {c!r}; use one of {', '.join(CONTROLLERS)}"
+            )
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise SweepError("--runs", f"must be a whole number >= 1, got {runs!r}")
+    runs = int(runs)
+    varies = list(varies)
+    _check_ranges(rover, varies)
+
+    rng = np.random.default_rng(seed)
+    width = max(3, len(str(runs - 1)))
+    tasks: list[Task] = []
+    for i in range(runs):
+        params = {v.key: float(rng.uniform(v.lo, v.hi)) for v in varies}
+        run_seed = int(rng.integers(_SEED_BOUND))
+        try:
+            drawn = _with_values(rover, params, f"<sweep run {i}>") if params else rover
+        except ConfigError as err:  # not expected after _check_ranges
+            raise SweepError(err.key, f"run {i}: {err.message}") from None
+        for c in ctrls:
+            log = (
+                None if logs is None else Path(logs) / f"{sequence.name}_run{i:0{width}d}_{c}.mcap"
+            )
+            tasks.append(
+                Task(
+                    run=i,
+                    controller=c,
+                    seed=run_seed,
+                    params=dict(params),
+                    sequence=sequence,
+                    rover=drawn,
+                    options=dict(options or {}),
+                    log=log,
+                )
+            )
+    return tasks
+
+
+# ---------------------------------------------------------------------------------------
+# One run → one row
+
+
+def _number(value: Any) -> int | float | None:
+    """A plain int or float for a numeric summary value, else None (bools excluded)."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    return None
+
+
+def _metrics(summary: dict) -> dict[str, Any]:
+    row: dict[str, Any] = {}
+    for column, path in _SUMMARY_PATHS.items():
+        value: Any = summary
+        for part in path:
+            value = value[part]
+        row[column] = _number(value)
+    ratios = arrival_ratios(summary)
+    row["arrival_ratio_mean"] = statistics.fmean(ratios) if ratios else math.nan
+    row["transitions_timed"] = len(ratios)
+    row["transitions_unreached"] = unreached(summary)
+    extras: dict[str, int | float] = {}
+    for key, value in summary.items():
+        if (key,) in _CONSUMED:
+            continue
+        num = _number(value)
+        if num is not None:
+            extras[key] = num
+        elif isinstance(value, list) and key != "arrivals":
+            extras[f"{key}_count"] = len(value)  # e.g. deactivations_count
+        elif isinstance(value, dict):
+            for sub, v in value.items():
+                num = _number(v)
+                if num is not None and (key, sub) not in _CONSUMED:
+                    extras[f"{key}_{sub}"] = num
+    for key in sorted(extras):
+        if key not in row and key not in ID_COLUMNS:
+            row[key] = extras[key]
+    return row
+
+
+def run_task(task: Task) -> dict:
+    """Simulate one task and return its row (see the module docstring).
+
+    A run that becomes non-finite is not an exception here: its row has ``error`` set
+    and None metrics, so one bad draw does not end the sweep.
+    """
+    request = RunRequest(
+        sequence=task.sequence,
+        rover=task.rover,
+        controller=task.controller,
+        seed=task.seed,
+        options=dict(task.options),
+        out=task.log,
+    )
+    row: dict[str, Any] = {"run": task.run, "controller": task.controller, "seed": task.seed}
+    row.update(task.params)
+    try:
+        summary = execute(request).summary
+    except NonFiniteError as err:
+        row.update(dict.fromkeys(METRIC_COLUMNS))
+        row["error"] = str(err)
+        return row
+    row.update(_metrics(summary))
+    row["error"] = None
+    return row
+
+
+def _worker_version() -> str:
+    return __version__
+
+
+# ---------------------------------------------------------------------------------------
+# Executing
+
+
+def _row_order(tasks: list[Task]) -> list[int]:
+    rank = {c: k for k, c in enumerate(dict.fromkeys(t.controller for t in tasks))}
+    return sorted(range(len(tasks)), key=lambda i: (tasks[i].run, rank[tasks[i].controller]))
+
+
+def execute_sweep(
+    tasks: Iterable[Task],
+    workers: int,
+    scheduler: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    should_stop: Callable[[], bool] | None = None,
+    batch: int | None = None,
+) -> list[dict]:
+    """Run every task and return the rows ordered by (run, controller).
+
+    Parameters
+    ----------
+    tasks : iterable of Task
+        Usually :func:`plan_sweep`'s list.
+    workers : int
+        Local worker processes, >= 1; 1 runs in this process without a pool.
+        Ignored with ``scheduler`` (the cluster has its own workers).
+    scheduler : str or distributed.Client, optional
+        A Dask scheduler address such as ``"tcp://10.0.0.5:8786"`` (or a connected
+        ``Client``, which is left open). Needs ``pip install 'icrsync[dask]'`` here
+        and the same icrsync installed on every worker.
+    progress : callable, optional
+        ``progress(done, total)``, called in this process after each finished task.
+    should_stop : callable, optional
+        Polled while waiting; when it returns True no new task starts and the rows
+        finished so far are returned (running local tasks are let finish).
+    batch : int, optional
+        Tasks submitted per batch; at most two batches are in flight. Default: twice
+        the number of workers (or of the cluster's threads).
+
+    Returns
+    -------
+    list of dict
+        One row per finished task, in (run, controller) order whatever the order of
+        completion.
+
+    Raises
+    ------
+    SweepError
+        ``workers < 1``, dask missing, or a scheduler that cannot be reached or whose
+        workers run another icrsync.
+    """
+    tasks = list(tasks)
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise SweepError("--workers", f"must be a whole number >= 1, got {workers!r}")
+    if batch is not None and batch < 1:
+        raise SweepError("batch", f"must be >= 1, got {batch!r}")
+    order = _row_order(tasks)
+    results: dict[int, dict] = {}
+    total = len(tasks)
+
+    def finished(i: int, row: dict) -> None:
+        results[i] = row
+        if progress is not None:
+            progress(len(results), total)
+
+    def stopping() -> bool:
+        return should_stop is not None and should_stop()
+
+    if scheduler is not None:
+        _run_dask(tasks, order, scheduler, batch, finished, stopping)
+    elif workers == 1 or total <= 1:
+        for i in order:
+            if stopping():
+                break
+            finished(i, run_task(tasks[i]))
+    else:
+        _run_pool(tasks, order, min(int(workers), total), batch, finished, stopping)
+    return normalize_rows([results[i] for i in order if i in results])
+
+
+def _run_pool(tasks, order, workers, batch, finished, stopping) -> None:
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    chunk = batch or 2 * workers
+    queue = iter(order)
+    pending: dict[Any, int] = {}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+
+        def top_up() -> None:
+            if len(pending) > chunk:
+                return
+            for _ in range(chunk):
+                i = next(queue, None)
+                if i is None:
+                    return
+                pending[pool.submit(run_task, tasks[i])] = i
+
+        top_up()
+        try:
+            while pending:
+                done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    finished(pending.pop(fut), fut.result())
+                if stopping():
+                    break
+                top_up()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _run_dask(tasks, order, scheduler, batch, finished, stopping) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise SweepError(
+            "--scheduler",
+            "running on a Dask cluster needs dask.distributed: pip install 'icrsync[dask]'",
+        ) from None
+    own = isinstance(scheduler, str)
+    if own:
+        _check_address(scheduler)
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as err:
+            raise SweepError(
+                "--scheduler", f"cannot connect to the Dask scheduler {scheduler}: {err}"
+            ) from None
+    else:
+        client = scheduler
+    try:
+        _check_workers(client)
+        threads = sum(client.nthreads().values()) or 1
+        chunk = batch or 2 * threads
+        queue = list(order)
+        pos = 0
+        index: dict[str, int] = {}
+        ac = as_completed()
+
+        def submit() -> None:
+            nonlocal pos
+            part = queue[pos : pos + chunk]
+            pos += len(part)
+            if part:
+                futs = client.map(run_task, [tasks[i] for i in part], pure=False)
+                for i, fut in zip(part, futs, strict=True):
+                    index[fut.key] = i
+                ac.update(futs)
+
+        submit()
+        submit()
+        for fut in ac:
+            row = fut.result()
+            finished(index.pop(fut.key), row)
+            fut.release()
+            if stopping():
+                client.cancel(list(ac.futures))
+                break
+            if len(index) <= chunk:
+                submit()
+    finally:
+        if own:
+            client.close()
+
+
+def _check_address(address: str) -> None:
+    """Refuse a malformed address before ``Client`` (which then lingers on exit)."""
+    from distributed.comm import parse_address, parse_host_port
+    from distributed.comm.registry import backends
+
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown scheme {scheme!r}; use one of {', '.join(sorted(backends))}")
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except ValueError as err:
+        raise SweepError(
+            "--scheduler",
+            f"{address!r} is not a Dask scheduler address like tcp://HOST:8786 ({err})",
+        ) from None
+
+
+def _check_workers(client, wait_s: float = 30.0) -> None:
+    try:
+        client.wait_for_workers(1, timeout=wait_s)
+    except TimeoutError:
+        raise SweepError(
+            "--scheduler", f"the Dask cluster has no workers (waited {wait_s:g} s)"
+        ) from None
+    try:
+        versions = client.run(_worker_version)
+    except Exception as err:  # any worker-side failure means the same to the user
+        raise SweepError(
+            "--scheduler",
+            f"the Dask workers cannot run icrsync tasks ({type(err).__name__}: {err}); "
+            f"install icrsync {__version__} on every worker",
+        ) from None
+    wrong = {addr: v for addr, v in versions.items() if v != __version__}
+    if wrong:
+        addr, v = next(iter(wrong.items()))
+        raise SweepError(
+            "--scheduler",
+            f"worker {addr} runs icrsync {v}, this is {__version__}; install the same "
+            "version on every worker",
+        )
+    if not versions:
+        raise SweepError("--scheduler", "the Dask cluster has no workers")
+
+
+# ---------------------------------------------------------------------------------------
+# Writing and reading rows
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    """Canonical column order of rows that may differ in their extra columns."""
+    seen = list(dict.fromkeys(k for row in rows for k in row))
+    fixed = set(ID_COLUMNS) | set(METRIC_COLUMNS) | {"error"}
+    params = [k for k in seen if _is_vary_key(k) and k not in fixed]
+    extras = sorted(k for k in seen if k not in fixed and k not in params)
+    head = [k for k in ID_COLUMNS if k in seen]
+    metrics = [k for k in METRIC_COLUMNS if k in seen]
+    return head + params + metrics + extras + (["error"] if "error" in seen else [])
+
+
+def normalize_rows(rows: list[dict]) -> list[dict]:
+    """Every row with the same columns in the canonical order, None where absent.
+
+    Controllers report different extras (only an estimator-backed ``sm`` has
+    ``estimate_error_*``); :func:`execute_sweep` returns rows normalized this way.
+    """
+    columns = _columns(rows)
+    return [{c: row.get(c) for c in columns} for row in rows]
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    return str(value)
+
+
+def write_rows(rows: list[dict], path: str | os.PathLike[str]) -> Path:
+    """Write rows as CSV, or as Parquet when ``path`` ends in ``.parquet``.
+
+    Columns are in the canonical order of the module docstring, a row without a
+    column leaving it empty. CSV floats are written with ``repr`` (exact round trip, ``nan``
+    and ``inf`` as such), None as an empty cell. The file is written to
+    ``<path>.part`` and renamed when complete.
+
+    Raises
+    ------
+    SweepError
+        Parquet without pyarrow installed.
+    """
+    path = Path(path)
+    columns = _columns(rows)
+    parquet = path.suffix.lower() == ".parquet"
+    if parquet:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise SweepError(
+                "--out", "writing Parquet needs pyarrow (pip install pyarrow); or give a .csv file"
+            ) from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    part = path.with_name(path.name + ".part")
+    try:
+        if parquet:
+            arrays = {c: _arrow_column(pa, [row.get(c) for row in rows]) for c in columns}
+            pq.write_table(pa.table(arrays), part)
+        else:
+            with part.open("w", newline="", encoding="utf-8") as f:
+                writer = csv.writer(f)
+                writer.writerow(columns)
+                for row in rows:
+                    writer.writerow([_cell(row.get(c)) for c in columns])
+        os.replace(part, path)
+    finally:
+        if part.exists():
+            part.unlink()
+    return path
+
+
+def _arrow_column(pa, values: list[Any]):
+    present = [v for v in values if v is not None]
+    if present and all(
+        isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in present
+    ):
+        return pa.array(values, type=pa.int64())
+    if present and all(_number(v) is not None for v in present):
+        return pa.array([None if v is None else float(v) for v in values], type=pa.float64())
+    return pa.array([None if v is None else str(v) for v in values], type=pa.string())
+
+
+def _parse_cell(text: str) -> Any:
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def read_rows(path: str | os.PathLike[str]) -> list[dict]:
+    """Read rows written by :func:`write_rows` (CSV or Parquet), typed as written."""
+    path = Path(path)
+    if path.suffix.lower() == ".parquet":
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise SweepError(
+                "--out", "reading Parquet needs pyarrow (pip install pyarrow)"
+            ) from None
+        return pq.read_table(path).to_pylist()
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None:
+            return []
+        return [
+            {
+                c: (cell if c in ("controller", "error") and cell else _parse_cell(cell))
+                for c, cell in zip(header, line, strict=True)
+            }
+            for line in reader
+        ]
+
+
+# ---------------------------------------------------------------------------------------
+# Interval table
+
+
+def _metric_columns(rows: list[dict]) -> list[str]:
+    out = []
+    for c in _columns(rows):
+        if c in _NOT_METRICS or _is_vary_key(c):
+            continue
+        if any(_number(r.get(c)) is not None for r in rows):
+            out.append(c)
+    return out
+
+
+def _finite(values: Iterable[Any]) -> list[float]:
+    out = []
+    for v in values:
+        num = _number(v)
+        if num is not None and math.isfinite(num):
+            out.append(float(num))
+    return out
+
+
+def _t_interval(values: list[float]) -> tuple[float, float, float]:
+    """Mean and the 95% t-interval of the mean (NaN ends for fewer than 2 values)."""
+    n = len(values)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    mean = statistics.fmean(values)
+    if n < 2:
+        return mean, math.nan, math.nan
+    from scipy import stats
+
+    half = float(stats.t.ppf(0.975, n - 1)) * statistics.stdev(values) / math.sqrt(n)
+    return mean, mean - half, mean + half
+
+
+def _fmt(x: float) -> str:
+    return "n/a" if not math.isfinite(x) else f"{x:.4g}"
+
+
+def _fmt_range(lo: float, hi: float) -> str:
+    return "n/a" if not (math.isfinite(lo) and math.isfinite(hi)) else f"[{lo:.4g}, {hi:.4g}]"
+
+
+def _render(header: list[str], lines: list[list[str]]) -> list[str]:
+    widths = [max(len(r[k]) for r in [header, *lines]) for k in range(len(header))]
+    fmt = [
+        (lambda s, w: s.ljust(w)) if k == 0 else (lambda s, w: s.rjust(w))
+        for k in range(len(header))
+    ]
+    return [
+        "  ".join(f(cell, w) for f, cell, w in zip(fmt, r, widths, strict=True)).rstrip()
+        for r in [header, *lines]
+    ]
+
+
+def interval_table(rows: list[dict]) -> str:
+    """Per controller, the mean of each metric with two 95% ranges, as text.
+
+    ``95% CI of mean (t)`` is ``mean ± t(0.975, n-1) · sd / √n`` (how well the sweep
+    pins down the average); ``2.5-97.5% of runs`` is the percentile range of the
+    runs themselves (how much the metric varies over the drawn parameters). ``n``
+    counts the finite values (a run with no timed transition has no arrival ratio).
+    With two or more controllers, a paired block gives ``controller - first
+    controller`` per run (same parameters and seed) with its t-interval.
+    """
+    if not rows:
+        return "no runs"
+    metrics = _metric_columns(rows)
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    header = ["metric", "n", "mean", "95% CI of mean (t)", "2.5-97.5% of runs"]
+    out: list[str] = []
+    for c in ctrls:
+        group = [r for r in rows if r["controller"] == c]
+        failed = sum(1 for r in group if r.get("error"))
+        lines = []
+        for m in metrics:
+            vals = _finite(r.get(m) for r in group)
+            mean, lo, hi = _t_interval(vals)
+            if vals:
+                p_lo, p_hi = (float(x) for x in np.percentile(vals, [2.5, 97.5]))
+            else:
+                p_lo = p_hi = math.nan
+            lines.append(
+                [m, str(len(vals)), _fmt(mean), _fmt_range(lo, hi), _fmt_range(p_lo, p_hi)]
+            )
+        note = f", {failed} non-finite" if failed else ""
+        out.append(f"controller {c}: {len(group)} runs{note}")
+        out.extend(_render(header, lines))
+        out.append("")
+    if len(ctrls) > 1:
+        ref = ctrls[0]
+        by_run = {(r["run"], r["controller"]): r for r in rows}
+        for c in ctrls[1:]:
+            lines = []
+            for m in metrics:
+                diffs = []
+                for (run, ctrl), r in by_run.items():
+                    if ctrl != c or (run, ref) not in by_run:
+                        continue
+                    pair = _finite([r.get(m), by_run[(run, ref)].get(m)])
+                    if len(pair) == 2:
+                        diffs.append(pair[0] - pair[1])
+                mean, lo, hi = _t_interval(diffs)
+                lines.append([m, str(len(diffs)), _fmt(mean), _fmt_range(lo, hi)])
+            out.append(f"paired difference {c} - {ref} (same parameters and seed per run)")
+            out.extend(_render(["metric", "n", "mean diff", "95% CI of mean (t)"], lines))
+            out.append("")
+    return "\n".join(out).rstrip() + "\n"
