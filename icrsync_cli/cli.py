@@ -152,6 +152,12 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
     help="Also write the summary metrics as JSON here.",
 )
 @click.option(
+    "--fault-detection/--no-fault-detection",
+    default=True,
+    show_default=True,
+    help="sm only: deactivate a wheel whose angle persistently disagrees with the estimated ICR.",
+)
+@click.option(
     "--scene-hz",
     type=click.FloatRange(0, 1000),
     default=1.0,
@@ -159,7 +165,18 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
     help="Rate of the Foxglove /scene and /rover/path channels (0: none).",
 )
 @click.pass_context
-def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_path, scene_hz):
+def run(
+    ctx,
+    sequence,
+    rover_path,
+    controller,
+    saturation,
+    out,
+    seed,
+    summary_path,
+    fault_detection,
+    scene_hz,
+):
     """Run SEQUENCE (a YAML event sequence) against one controller.
 
     Writes an MCAP log and prints a short metrics table. Stop it with Ctrl-C or
@@ -171,7 +188,7 @@ def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_pa
 
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
-    options = _controller_options(controller, saturation)
+    options = _controller_options(controller, saturation, fault_detection)
     out = out or default_log_path(seq, controller)
     _check_output_path(out, "--out")
     if summary_path is not None:
@@ -201,12 +218,17 @@ def run(ctx, sequence, rover_path, controller, saturation, out, seed, summary_pa
         sys.exit(stop.exit_code)
 
 
-def _controller_options(controller: str, saturation: str | None) -> dict:
+def _controller_options(controller: str, saturation: str | None, fault_detection: bool) -> dict:
+    options = {}
     if saturation is not None:
         if controller != "sm":
             _fail("--saturation applies to the sm controller only")
-        return {"saturation": saturation}
-    return {}
+        options["saturation"] = saturation
+    if not fault_detection:
+        if controller != "sm":
+            _fail("--no-fault-detection applies to the sm controller only")
+        options["fault_detection"] = False
+    return options
 
 
 @main.command()
@@ -407,3 +429,120 @@ def rerun(ctx, log, out):
     click.echo(f"new log: {out} ({result.periods} periods)")
     click.echo("identical: yes" if same else "identical: NO (the logs differ)")
     sys.exit(0 if same else 1)
+
+
+def _parse_varies(ctx, param, values):
+    from .sweep import SweepError, parse_vary
+
+    try:
+        return [parse_vary(v) for v in values]
+    except SweepError as err:
+        raise click.BadParameter(str(err)) from None
+
+
+@main.command()
+@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--rover",
+    "rover_path",
+    type=click.Path(path_type=Path),
+    help="Rover file; overrides the sequence's `rover:` key.",
+)
+@click.option(
+    "--controller",
+    "controllers",
+    multiple=True,
+    type=click.Choice(["sm", "nm"]),
+    help="Controller to run; repeat for several [default: sm and nm, paired].",
+)
+@click.option(
+    "--runs",
+    type=click.IntRange(1, 1_000_000),
+    required=True,
+    help="Monte Carlo runs (each controller runs every draw).",
+)
+@click.option(
+    "--vary",
+    "varies",
+    multiple=True,
+    callback=_parse_varies,
+    metavar="KEY=LO:HI",
+    help="Draw a rover-file value uniformly from [LO, HI], e.g. sensors.angle_noise=0:0.01, "
+    "controller.kv=0.5:2, steering.max_accel=0.02:0.04, faults[0].t=30:60. Repeatable.",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    default=0,
+    show_default=True,
+    help="Seed of the draws and of every run's noise.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(1, 1024),
+    default=None,
+    help="Local worker processes [default: the number of cores].",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Send the runs to an existing Dask cluster, e.g. tcp://host:8786 "
+    "(pip install 'icrsync[dask]'; every worker needs this icrsync version).",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Rows of drawn parameters and metrics, .csv or .parquet "
+    "[default: runs/sweep/<sequence name>.csv].",
+)
+@click.option(
+    "--logs",
+    "logs_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Also write one MCAP log per run here (on the workers' "
+    "file systems when --scheduler is used).",
+)
+@click.pass_context
+def sweep(
+    ctx, sequence, rover_path, controllers, runs, varies, seed, workers, scheduler, out, logs_dir
+):
+    """Run Monte Carlo variations of SEQUENCE and print mean and 95% intervals.
+
+    Example: icrsync sweep sequences/point_turn.yaml --runs 200 --workers 2
+    --vary sensors.angle_noise=0:0.01
+    """
+    from .config import load_sequence
+    from .sweep import SweepError, execute_sweep, interval_table, plan_sweep, write_rows
+
+    with _user_errors(ctx):
+        seq, rover, _ = load_sequence(sequence, rover_override=rover_path)
+    controllers = list(dict.fromkeys(controllers or ("sm", "nm")))
+    out = out or Path("runs/sweep") / f"{seq.name}.csv"
+    _check_output_path(out, "--out")
+    workers = workers or os.cpu_count() or 1
+    try:
+        tasks = plan_sweep(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
+        with (
+            _graceful_stop() as stop,
+            click.progressbar(
+                length=len(tasks), label="runs", file=sys.stderr, show_pos=True
+            ) as bar,
+        ):
+            rows = execute_sweep(
+                tasks,
+                workers,
+                scheduler,
+                progress=lambda done, total: bar.update(done - bar.pos),
+                should_stop=stop,
+            )
+        write_rows(rows, out)
+    except SweepError as err:
+        _fail(str(err))
+    click.echo(interval_table(rows))
+    click.echo(f"rows: {out} ({len(rows)} runs)")
+    if stop():
+        click.echo(f"icrsync: interrupted after {len(rows)} of {len(tasks)} runs", err=True)
+        sys.exit(stop.exit_code)

@@ -13,14 +13,18 @@ layers:
   constant-acceleration kinematics. :func:`time_optimal_profile`.
 * **Path.** The straight path in the mode's chart (MATH.md §2) and a cubic Bézier
   whose free control points are chosen by Nelder–Mead to minimise the TOPP time;
-  both must keep every wheel in range, away from its frontier ``W_i = 0`` (MATH.md
-  §1) and the ICR away from every wheel. :func:`plan_transition`.
+  from a moving start also "brake, then go": stop along the current ICR velocity,
+  then the best rest-to-rest path. Every path must keep every wheel in range, away
+  from its frontier ``W_i = 0`` (MATH.md §1) and the ICR away from every wheel.
+  :func:`plan_transition`.
 
 :class:`TimeOptimalController` replans on every event from the current planned ICR
 state (position and velocity, so a transition interrupted by a new event continues
-smoothly) and tracks the plan exactly as SM does: the planned angles one period ahead
-(eq. 1-2) become speed commands through eq. 9 from a ``DriveObserver``
-(MATH.md §6).
+without a jump in wheel rates) and tracks the plan exactly as SM does: the planned
+angles one period ahead (eq. 1-2) become speed commands through eq. 9 from a
+``DriveObserver`` (MATH.md §6). Both limits keep a margin (``TOOptions``), and
+every plan is checked sampled at the controller period: steps within
+``Omega_max T`` and second differences within ``A_max T²``.
 
 Pure numpy; scipy is imported lazily inside :func:`optimise_path`. No I/O.
 """
@@ -99,9 +103,8 @@ class Profile:
         Parameters
         ----------
         times : float or (M,) array_like
-            Times since the start of the profile, s. Before 0 the start is returned;
-            after ``total_time`` the end, moving on at ``lamdot[-1]`` is not modelled
-            (``λ`` stays at 1).
+            Times since the start of the profile, s. Before 0 the start is returned,
+            after ``total_time`` the end (``λ = 1``, ``λ̇ = lamdot[-1]``).
 
         Returns
         -------
@@ -140,14 +143,18 @@ class Profile:
         -------
         omega : (K+1, N) ndarray
             ``s_i' λ̇`` at every grid point, rad/s.
-        accel : (K, N) ndarray
-            ``s_i'' λ̇² + s_i' λ̈`` at grid points 0..K-1 with segment k's ``λ̈``, rad/s².
+        accel_start, accel_end : (K, N) ndarray
+            ``s_i'' λ̇² + s_i' λ̈`` with segment k's ``λ̈`` at its start (grid point
+            k) and at its end (grid point k+1), rad/s².
         """
         sp = np.asarray(s_prime, float).reshape(self.lam.size, -1)
         ss = np.asarray(s_second, float).reshape(self.lam.size, -1)
+        x = self.lamdot**2
+        u = self.lamddot[:, None]
         omega = sp * self.lamdot[:, None]
-        accel = ss[:-1] * (self.lamdot[:-1, None] ** 2) + sp[:-1] * self.lamddot[:, None]
-        return omega, accel
+        accel_start = ss[:-1] * x[:-1, None] + sp[:-1] * u
+        accel_end = ss[1:] * x[1:, None] + sp[1:] * u
+        return omega, accel_start, accel_end
 
 
 def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
@@ -199,25 +206,29 @@ def time_optimal_profile(
     """Fastest timing law ``λ(t)`` along a fixed path under rate and acceleration limits.
 
     The TOPP of MATH.md §11 solved by reachability analysis (TOPP-RA). With
-    ``x = λ̇²`` and ``u = λ̈`` every wheel must satisfy, at every grid point ``k``,
+    ``x = λ̇²`` and ``u = λ̈``, ``u_k`` constant on segment ``k`` so that
+    ``x_{k+1} = x_k + 2 u_k Δλ_k``, every wheel must satisfy
 
-    * ``|s_i'(λ_k)| sqrt(x_k) <= omega_max``  (the velocity limit curve), and
-    * ``|s_i''(λ_k) x_k + s_i'(λ_k) u_k| <= a_max``,
+    * ``|s_i'(λ_k)| sqrt(x_k) <= omega_max`` at every grid point (the velocity limit
+      curve), and
+    * ``|s_i''(λ_k) x_k + s_i'(λ_k) u_k| <= a_max`` and
+      ``|s_i''(λ_{k+1}) x_{k+1} + s_i'(λ_{k+1}) u_k| <= a_max``: the acceleration
+      limit at both ends of each segment (first-order interpolation; the second
+      is again linear in ``(x_k, u_k)``, with ``beta = s_i' + 2Δλ s_i''``).
 
-    and ``x_{k+1} = x_k + 2 u_k Δλ_k`` (constant ``u`` on each segment). For
-    ``s_i' != 0`` the second limit reads ``u ∈ [m_i x - a_max/|s_i'|,
-    m_i x + a_max/|s_i'|]`` with ``m_i = -s_i''/s_i'``; a wheel with ``s_i' = 0``
-    bounds ``x`` alone, ``|s_i''| x <= a_max``.
+    Each of these 2N rows ``|alpha x + beta u| <= a_max`` reads
+    ``u ∈ [m x - a_max/|beta|, m x + a_max/|beta|]`` with ``m = -alpha/beta``; a row
+    with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
 
-    1. The largest admissible ``x`` at each point (velocity and acceleration limit
-       curves; the acceleration interval is non-empty iff for every pair ``i, j``
-       ``(m_i - m_j) x <= a_max (1/|s_i'| + 1/|s_j'|)``).
+    1. The largest admissible ``x`` at each stage (velocity and acceleration limit
+       curves; the rows admit a common ``u`` iff for every pair ``i, j``
+       ``(m_i - m_j) x <= a_max (1/|beta_i| + 1/|beta_j|)``).
     2. Backward pass from ``x_K = lamdot_end²``: the controllable set
        ``K_k = {x : ∃u admissible, x + 2Δu ∈ K_{k+1}}``, an interval since every
        constraint is linear in ``x``.
     3. Forward pass from ``x_0 = lamdot_start²``: the largest admissible ``u`` that
-       keeps ``x_{k+1}`` in ``K_{k+1}``. This equals the classic max-acceleration
-       forward / max-deceleration backward integration, taking the minimum.
+       keeps ``x_{k+1}`` in ``K_{k+1}``. This is the classic maximum-acceleration
+       forward / maximum-deceleration backward integration, taking the minimum.
 
     Vectorised over wheels; one short Python loop per pass.
 
@@ -511,10 +522,11 @@ def angle_derivatives(
     r2 = U * U + W * W
     cross = U * Wd - W * Ud
     s = kin.angles_from_UW(U, W)
-    s_prime = cross / r2
-    s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
-        r2 * r2
-    )
+    with np.errstate(divide="ignore", invalid="ignore"):  # NaN on a wheel itself
+        s_prime = cross / r2
+        s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
+            r2 * r2
+        )
     return s, s_prime, s_second, U, W, nz
 
 
