@@ -643,13 +643,17 @@ def closed_loop_poles(kv: float, ka: float, T: float) -> dict:
     }
 
 
-CONTROLLERS = ("sm", "nm")
+CONTROLLERS = ("sm", "nm", "to")
 
 
 def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller:
-    """Build a controller by its short name (``sm`` or ``nm``)."""
+    """Build a controller by its short name: ``sm``, ``nm`` or ``to`` (time-optimal)."""
     if name == "sm":
         return SynchronizedController(rover, mode, SMOptions(**options))
+    if name == "to":
+        from .optimal import TimeOptimalController, TOOptions
+
+        return TimeOptimalController(rover, mode, TOOptions(**options))
     if name == "nm":
         if options:
             raise ValueError(f"controller 'nm' takes no options, got {sorted(options)}")
