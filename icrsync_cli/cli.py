@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -50,6 +51,13 @@ def _graceful_stop():
             signal.signal(s, h)
 
 
+def _finite(ctx, param, value):
+    """Click callback: refuse NaN and infinity, which FloatRange lets through."""
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"must be a finite number, got {value}")
+    return value
+
+
 def _fail(message: str) -> None:
     click.echo(f"icrsync: error: {message}", err=True)
     sys.exit(EXIT_BAD_INPUT)
@@ -66,6 +74,11 @@ def _user_errors(ctx: click.Context):
         if ctx.obj and ctx.obj.get("debug"):
             traceback.print_exc()
         _fail(str(err))
+    except OSError as err:
+        if ctx.obj and ctx.obj.get("debug"):
+            traceback.print_exc()
+        where = err.filename if err.filename is not None else "output"
+        _fail(f"{where}: {err.strerror or err}")
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -161,6 +174,7 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
     "--scene-hz",
     type=click.FloatRange(0, 1000),
     default=1.0,
+    callback=_finite,
     show_default=True,
     help="Rate of the Foxglove /scene and /rover/path channels (0: none).",
 )
@@ -203,7 +217,7 @@ def run(
         attachments=_attachments(sequence, resolved_rover),
         scene_hz=scene_hz,
     )
-    with _graceful_stop() as stop:
+    with _graceful_stop() as stop, _user_errors(ctx):
         try:
             result = execute(request, should_stop=stop)
         except NonFiniteError as err:
@@ -293,6 +307,7 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
     logs: dict[str, list[Path]] = {}
     with (
         _graceful_stop() as stop,
+        _user_errors(ctx),
         click.progressbar(length=len(jobs), label="runs", file=sys.stderr, show_pos=True) as bar,
     ):
         for path, seq, rover, rpath, ctrl, s in jobs:
@@ -420,7 +435,7 @@ def rerun(ctx, log, out):
             f"icrsync: warning: {log} was written by icrsync {meta_version}, this is {__version__}",
             err=True,
         )
-    with _graceful_stop() as stop:
+    with _graceful_stop() as stop, _user_errors(ctx):
         result = execute(request, should_stop=stop)
     if stop():
         sys.exit(stop.exit_code)
@@ -527,6 +542,7 @@ def sweep(
         tasks = plan_sweep(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
         with (
             _graceful_stop() as stop,
+            _user_errors(ctx),
             click.progressbar(
                 length=len(tasks), label="runs", file=sys.stderr, show_pos=True
             ) as bar,

@@ -186,10 +186,10 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
     half = a_max / bf
     dm = m[:, :, None] - m[:, None, :]
     width = half[:, :, None] + half[:, None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         pair = np.where(dm > 0.0, width / dm, np.inf)
     x_cap = pair.reshape(m.shape[0], -1).min(axis=1)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         lone = np.where(zero & (np.abs(alpha) > 0.0), a_max / np.abs(alpha), np.inf)
     return m, half, np.minimum(x_cap, lone.min(axis=1))
 
@@ -1310,8 +1310,14 @@ class TimeOptimalController:
     (``actuators.ramp_command``, MATH.md §6) from a ``DriveObserver`` — exactly as
     SM does, so all wheels stay on the planned ICR.
 
-    A new event mid-transition replans from the moving planned state: the optimised
-    Bézier starts tangent to the current ICR velocity, with the matching path speed.
+    A new event mid-transition replans from the moving planned state, with no jump
+    in wheel rates: the optimised Bézier starts tangent to the current ICR velocity
+    with the matching path speed, or the plan first brakes to rest along it (a
+    reversal) and then sets off (:func:`plan_transition`).
+
+    The command's ``infeasible`` flag is set on every period spent on a plan that
+    breaks a limit (no feasible candidate was found, e.g. an unreachable target);
+    ``plans`` keeps every plan made since ``reset``, for inspection.
 
     **Estimate feedback.** Set :attr:`estimate` (a ``ChartState`` in this
     controller's chart, e.g. from ``IcrEKF``) before calling :meth:`step` or
