@@ -122,7 +122,13 @@ def main(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
-CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (eq. 15)."
+CONTROLLER_HELP = (
+    "sm: the paper's synchronized method; nm: its naive baseline (eq. 15); "
+    "to: time-optimal synchronized (beyond the paper)."
+)
+#: Kept in step with ``controllers.CONTROLLERS`` by a test; importing the
+#: controllers here would load numpy before `--help`.
+CONTROLLER_NAMES = ["sm", "nm", "to"]
 
 
 @main.command()
@@ -135,7 +141,7 @@ CONTROLLER_HELP = "sm: the paper's synchronized method; nm: its naive baseline (
 )
 @click.option(
     "--controller",
-    type=click.Choice(["sm", "nm"]),
+    type=click.Choice(CONTROLLER_NAMES),
     default="sm",
     show_default=True,
     help=CONTROLLER_HELP,
@@ -246,7 +252,7 @@ def _controller_options(controller: str, saturation: str | None, fault_detection
 
 
 @main.command()
-@click.argument("controllers", nargs=-1, required=True, type=click.Choice(["sm", "nm"]))
+@click.argument("controllers", nargs=-1, required=True, type=click.Choice(CONTROLLER_NAMES))
 @click.option(
     "--sequence",
     "sequences",
@@ -285,14 +291,17 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
 
     Example: icrsync compare sm nm
     """
-    from .config import load_sequence
+    from .config import load_sequence, load_suite
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
     from .reporting import comparison_cells, comparison_table
 
     sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
     loaded = []
     with _user_errors(ctx):
+        expanded = []
         for path in sequences:
+            expanded.extend(load_suite(path) or [path])
+        for path in expanded:
             loaded.append((path, *load_sequence(path, rover_override=rover_path)))
     names = [s.name for _, s, _, _ in loaded]
     if len(set(names)) != len(names):
@@ -467,7 +476,7 @@ def _parse_varies(ctx, param, values):
     "--controller",
     "controllers",
     multiple=True,
-    type=click.Choice(["sm", "nm"]),
+    type=click.Choice(CONTROLLER_NAMES),
     help="Controller to run; repeat for several [default: sm and nm, paired].",
 )
 @click.option(

@@ -795,6 +795,13 @@ def load_sequence(
     """
     src = str(path)
     d = _mapping(_read_yaml(path), src, "")
+    if "sequences" in d and "events" not in d:
+        raise ConfigError(
+            src,
+            "sequences",
+            "this is a suite of sequence files, not one sequence; run them together "
+            "with `icrsync compare CONTROLLER... --sequence " + src + "`",
+        )
     _check_keys(d, src, "", _SEQUENCE_KEYS, _SEQUENCE_REQUIRED)
 
     rover_path: Path | None
@@ -1048,3 +1055,37 @@ def _check_reachable(events: list[Event], src: str, rover: Rover, mode: str) -> 
                 )
             raise ConfigError(src, f"events[{k}].icr", msg)
         prev = ev.icr
+
+
+_SUITE_KEYS = ("name", "sequences")
+
+
+def load_suite(path: str | os.PathLike[str]) -> list[Path] | None:
+    """The sequence files of a suite, or None when ``path`` is a plain sequence.
+
+    A suite is a YAML mapping ``{name: ..., sequences: [file, ...]}`` whose files are
+    relative to the suite's directory; ``icrsync compare`` runs them all. A suite
+    cannot nest.
+
+    Raises
+    ------
+    ConfigError
+        For a malformed suite or a listed file that does not exist.
+    """
+    src = str(path)
+    d = _mapping(_read_yaml(path), src, "")
+    if "sequences" not in d or "events" in d:
+        return None
+    _check_keys(d, src, "", _SUITE_KEYS, ("sequences",))
+    if "name" in d:
+        _name(d["name"], src, "name", "suite name")
+    items = _list(d["sequences"], src, "sequences", 1, 100, "sequence files")
+    out = []
+    for i, item in enumerate(items):
+        key = f"sequences[{i}]"
+        rel = _string(item, src, key, "a sequence file path (string)")
+        candidate = Path(path).parent / rel
+        if not candidate.is_file():
+            raise ConfigError(src, key, f"{rel!r} is not a file (looked for {str(candidate)!r})")
+        out.append(candidate)
+    return out

@@ -192,6 +192,29 @@ def test_ramp_command_exact_when_reachable_property(fraction, omega_n, period):
     assert new.angle[0] == pytest.approx(delta_s, abs=1e-12)
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    fraction=st.floats(-1.0, 1.0),
+    omega_n=st.floats(-OM, OM),
+    period=st.floats(0.01, 1.0),
+)
+def test_ramp_command_exact_whenever_reachable_property(fraction, omega_n, period):
+    """eq. 9 / MATH.md §6: whenever ``ramp_reachable`` is true, Δs is covered exactly.
+
+    Full speed range, so near ±Omega_max some Δs are not reachable. The slack
+    ``1e-9 Omega_max T`` is the speed tolerance ``ramp_reachable`` documents.
+    """
+    delta_s = np.array([omega_n * period + fraction * 0.5 * AM * period**2])
+    omega = np.array([omega_n])
+    cmd = act.ramp_command(delta_s, omega, LIMITS, period)
+    new = act.step_actuators(state([0.0], [omega_n]), cmd, LIMITS, period)
+    miss = abs(new.angle[0] - delta_s[0])
+    if act.ramp_reachable(delta_s, omega, LIMITS, period)[0]:
+        assert miss <= 1e-12 + 1e-9 * OM * period
+    else:
+        assert abs(cmd[0]) == pytest.approx(OM, rel=1e-12)  # only the speed clip prevents it
+
+
 def test_ramp_reachable_respects_omega_max():
     """eq. 9 / MATH.md §6 and paper Table II: "reachable" must hold under the speed clip.
 
@@ -204,6 +227,15 @@ def test_ramp_reachable_respects_omega_max():
     reachable = act.ramp_reachable(delta_s, omega_n, LIMITS, T)
     exact = np.abs(angle - delta_s) <= 1e-12
     np.testing.assert_array_equal(reachable, exact)
+    # Just below and just above the speed limit: a ramp from OM - A T/2 to OM (1 ± 1e-6).
+    w0 = OM - 0.5 * AM * T
+    peak = OM * np.array([1 - 1e-6, 1 + 1e-6])
+    t_r = (peak - w0) / AM
+    delta_s = w0 * T + AM * t_r * (T - 0.5 * t_r)
+    omega_n = np.full(2, w0)
+    angle, _ = covered(delta_s, omega_n)
+    np.testing.assert_array_equal(act.ramp_reachable(delta_s, omega_n, LIMITS, T), [True, False])
+    assert abs(angle[0] - delta_s[0]) <= 1e-12 < abs(angle[1] - delta_s[1])
 
 
 # ---------------------------------------------------------------------------

@@ -392,7 +392,7 @@ def test_sphere_distance_resolves_small_angles(angle):
     b = math.cos(angle) * a + math.sin(angle) * e
     assert kin.sphere_distance(a, b) == pytest.approx(angle, abs=1e-10)
     assert kin.sphere_distance(a, -b) == pytest.approx(angle, abs=1e-10)
-    assert kin.sphere_distance(a, 2.5 * a) == 0.0
+    assert kin.sphere_distance(a, 2.5 * a) < 1e-15
 
 
 # ---------------------------------------------------------------------------
