@@ -265,3 +265,48 @@ def test_a_suite_is_refused_by_run_and_expanded_by_compare(root, tmp_path):
 
     names = [p.name for p in load_suite(suite)]
     assert names == ["transitions_point_turn.yaml", "transitions_ackermann.yaml"]
+
+
+def test_run_log_opens_in_foxglove(ackermann_log, root):
+    """Foxglove issue: the log of `run` carries /tf, /scene and /rover/path with
+    Foxglove's built-in schema names and json encoding; every message validates
+    against the schema registered in the file; each wheel frame's origin is the
+    wheel position of the rover file; stamps equal log_time."""
+    import yaml
+
+    out, _, _ = ackermann_log
+    expected = {
+        "/tf": "foxglove.FrameTransform",
+        "/scene": "foxglove.SceneUpdate",
+        "/rover/path": "foxglove.PosesInFrame",
+    }
+    seen = {}
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        validators = {}
+        for schema, channel, message in reader.iter_messages(topics=list(expected)):
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            seen[channel.topic] = schema.name
+            if channel.topic not in validators:
+                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            msg = json.loads(message.data)
+            validators[channel.topic].validate(msg)
+            stamps = [msg["timestamp"]] if "timestamp" in msg else []
+            stamps += [e["timestamp"] for e in msg.get("entities", [])]
+            assert stamps
+            for stamp in stamps:
+                assert stamp["sec"] * 10**9 + stamp["nsec"] == message.log_time
+            if channel.topic == "/tf":
+                seen.setdefault("tf", []).append(msg)
+    assert {k: v for k, v in seen.items() if k in expected} == expected
+    wheels = yaml.safe_load((root / "configs" / "exomars.yaml").read_text())["wheels"]
+    by_frame = {}
+    for tf in seen["tf"]:
+        by_frame.setdefault(tf["child_frame_id"], tf)
+    assert by_frame["base_link"]["parent_frame_id"] == "odom"
+    for w in wheels:
+        tf = by_frame[f"wheel_{w['name']}"]
+        assert tf["parent_frame_id"] == "base_link"
+        assert tf["translation"]["x"] == pytest.approx(w["x"])
+        assert tf["translation"]["y"] == pytest.approx(w["y"])
+        assert tf["translation"]["z"] == pytest.approx(0.0)
