@@ -107,16 +107,13 @@ def test_run_summary_json(ackermann_log):
     assert "steering RMSE" in output and "commands clipped" in output
 
 
-def test_run_default_log_path(tmp_path, point_turn_file):
+def test_run_default_log_path(tmp_path, monkeypatch, point_turn_file):
     """Without --out the log goes to runs/<sequence name>_<controller>.mcap."""
-    runner = CliRunner()
-    with runner.isolated_filesystem(temp_dir=tmp_path):
-        result = runner.invoke(main, ["run", str(point_turn_file), "--controller", "nm"])
-        assert result.exit_code == 0, result.output
-        from pathlib import Path
-
-        assert Path("runs/point_turn_nm.mcap").is_file()
-        assert not list(Path("runs").glob("*.part"))
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(main, ["run", str(point_turn_file), "--controller", "nm"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "runs" / "point_turn_nm.mcap").is_file()
+    assert not list((tmp_path / "runs").glob("*.part"))
 
 
 BAD_INPUTS = [
