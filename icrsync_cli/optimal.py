@@ -41,6 +41,10 @@ from .actuators import ramp_command
 from .controllers import ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
 from .model import Rover, SteeringLimits
+from .tracking import IcrTracker
+
+#: 1-sigma uncertainty of the steering angles right after homing, rad (as for SM).
+HOMED_ANGLE_STD = 1e-4
 
 #: |s_i'| below this (rad per unit λ) is treated as zero in the timing law: the wheel's
 #: acceleration is then ``s_i'' λ̇²`` whatever ``λ̈`` is.
@@ -631,6 +635,13 @@ class TOOptions:
         Least time between two drift-triggered replans, s.
     min_speed_ratio : float
         Smallest ``min |q'| / max |q'|`` of an accepted path (no cusps).
+    estimator : bool
+        Track the ICR with the EKF of paper §III (``tracking.IcrTracker``) and feed
+        its estimate back through the drift replans.
+    fault_detection : bool
+        Deactivate a wheel whose angle persistently disagrees with the estimate.
+    process_accel_std : float
+        The EKF's white-acceleration process noise, chart units per s^2.
     """
 
     rate_margin: float = 0.05
@@ -645,6 +656,9 @@ class TOOptions:
     drift_rate: float = 0.02
     drift_interval: float = 1.0
     min_speed_ratio: float = 0.1
+    estimator: bool = True
+    fault_detection: bool = True
+    process_accel_std: float = 0.002
 
     def __post_init__(self) -> None:
         for name in ("rate_margin", "accel_margin"):
@@ -1374,7 +1388,18 @@ class TimeOptimalController:
                 pass
         self.state = ChartState(self.chart, q, np.zeros(2))
         R = self.rover.sensors.angle_noise**2
-        self.observer = DriveObserver(initial_angles, self.limits, self.T, R)
+        self.observer = DriveObserver(
+            initial_angles, self.limits, self.T, R, initial_variance=HOMED_ANGLE_STD**2
+        )
+        self.tracker = None
+        if self.options.estimator:
+            self.tracker = IcrTracker(
+                self.rover,
+                self.chart,
+                self.options.process_accel_std,
+                self.options.fault_detection,
+            )
+            self.active = self.tracker.active
         self.plan = _hold_plan(self.chart, q)
         self._clock = 0.0
         self.plans = []
@@ -1388,6 +1413,17 @@ class TimeOptimalController:
     def step(self, measurement: Measurement) -> Command:
         """Replan if needed, then command the planned angles one period ahead."""
         angle_now = self.observer.update(measurement.angle)
+        x_est = cov = None
+        detections: tuple[tuple[int, str], ...] = ()
+        if self.tracker is not None:
+            x_est, cov, detections = self.tracker.update(
+                measurement.angle, measurement.rate, self.state.q
+            )
+            if x_est is not None:
+                self.estimate = ChartState(self.chart, x_est[:2].copy(), x_est[2:].copy())
+            if detections:
+                # The wheel set changed: replan from the estimate without the wheel.
+                self._pending = True
         estimate, self.estimate = self.estimate, None
         self._since_drift += self.T
         if self._pending:
@@ -1407,12 +1443,18 @@ class TimeOptimalController:
         # Every period spent on a plan that breaks a limit is flagged (MATH.md §4:
         # never exceed silently); a finished plan rests on its target.
         infeasible = not self.plan.feasible and self._clock <= self.plan.total_time + self.T
+        if self.tracker is not None:
+            self.tracker.predict(np.concatenate([q, qdot]))
         return Command(
             rate=rate,
             angle=np.where(self.active, planned, np.nan),
-            icr=plan.n,
+            icr=estimate.n if estimate is not None else plan.n,
             plan=plan,
             infeasible=infeasible,
+            active=self.active.copy(),
+            estimate=estimate,
+            estimate_cov=None if cov is None else cov.copy(),
+            detections=detections,
         )
 
     # -- internals ---------------------------------------------------------
