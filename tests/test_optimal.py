@@ -494,3 +494,43 @@ def test_core_module_imports_no_io_and_scipy_lazily():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("mode", [POINT_TURN, ACKERMANN])
+def test_under_noise_to_still_beats_sm_with_comparable_rmse(root, mode):
+    """Issue 8 under the tracking issue's noise (0.0087 rad, 0.005 rad/s), both
+    controllers closing their loop through the EKF: `to`'s mean transition time is
+    below `sm`'s (a transition not reached before the next event counts as the whole
+    gap), and its true-angle RMSE is within 1.5x of `sm`'s."""
+    import dataclasses
+
+    from icrsync_cli.model import SensorNoise
+
+    sequence, rover, _ = load_sequence(root / "sequences" / MODES[mode])
+    rover = dataclasses.replace(rover, sensors=SensorNoise(0.0087, 0.005))
+    gaps = np.diff([e.t for e in sequence.events] + [sequence.duration])
+    summaries = {}
+    for name in ("sm", "to"):
+        ctrl = make_controller(name, rover, mode)
+        summaries[name] = simulate(rover, sequence, ctrl, np.random.default_rng(0)).summary
+
+    # The transitions: every event whose target differs from the previous one.
+    moves = [
+        i
+        for i in range(1, len(sequence.events))
+        if sequence.events[i].icr != sequence.events[i - 1].icr
+    ]
+
+    def mean_time(summary):
+        arrivals = summary["arrivals"]
+        times = [
+            arrivals[i]["arrival_s"] if arrivals[i]["arrival_s"] is not None else gaps[i]
+            for i in moves
+        ]
+        return float(np.mean(times))
+
+    assert mean_time(summaries["to"]) < mean_time(summaries["sm"])
+    to_rmse = summaries["to"]["steering_rmse_deg"]["mean"]
+    assert to_rmse <= 1.5 * summaries["sm"]["steering_rmse_deg"]["mean"]
+    assert summaries["to"]["commands_saturated"] == 0
+    assert all(a["arrival_s"] is not None for a in _moves(summaries["to"]))
