@@ -46,6 +46,12 @@ from .tracking import IcrTracker
 #: 1-sigma uncertainty of the steering angles right after homing, rad (as for SM).
 HOMED_ANGLE_STD = 1e-4
 
+#: Wheel rate below which an estimated ICR velocity counts as rest, rad/s.
+REST_RATE = 1e-6
+
+#: Wheel-angle distance below which a start at rest is already on its target, rad.
+REST_ANGLE = 1e-7
+
 #: |s_i'| below this (rad per unit λ) is treated as zero in the timing law: the wheel's
 #: acceleration is then ``s_i'' λ̇²`` whatever ``λ̈`` is.
 _TINY_SLOPE = 1e-10
@@ -1420,14 +1426,24 @@ class TimeOptimalController:
                 measurement.angle, measurement.rate, self.state.q
             )
             if x_est is not None:
-                self.estimate = ChartState(self.chart, x_est[:2].copy(), x_est[2:].copy())
+                qdot = x_est[2:].copy()
+                # Rounding in the filter leaves ~1e-17 velocities at rest; a replan
+                # from such a "moving" state would plan a needless braking leg.
+                J = kin.jacobian(self.positions, x_est[:2], self.chart)
+                if float(np.max(np.abs(J @ qdot))) < REST_RATE:
+                    qdot[:] = 0.0
+                self.estimate = ChartState(self.chart, x_est[:2].copy(), qdot)
             if detections:
                 # The wheel set changed: replan from the estimate without the wheel.
                 self._pending = True
         estimate, self.estimate = self.estimate, None
         self._since_drift += self.T
         if self._pending:
-            self._replan(estimate if estimate is not None else self.state)
+            # A new target replans from the plan the drives are executing, which is
+            # ramp-consistent; the estimate takes over only when it has drifted from
+            # it (the EKF's lag of a period would otherwise read as a speed jump).
+            drifted = estimate is not None and self._drifted(estimate)
+            self._replan(estimate if drifted else self.state)
         elif estimate is not None and self._drifted(estimate):
             if self._since_drift >= self.options.drift_interval:
                 self._since_drift = 0.0
@@ -1473,6 +1489,22 @@ class TimeOptimalController:
         q0 = np.asarray(start.q, float)
         qdot0 = np.asarray(start.qdot, float)
         q1 = target_point(self.target.n, self.chart, q0)
+        P = self.positions[self.active]
+        at_rest = not np.any(qdot0)
+        if (
+            at_rest
+            and np.max(
+                np.abs(
+                    kin.steering_angles(P, q0, self.chart) - kin.steering_angles(P, q1, self.chart)
+                )
+            )
+            < REST_ANGLE
+        ):
+            # Already there (an estimate a rounding error off the target): hold.
+            self.plan = _hold_plan(self.chart, q1)
+            self.plans.append(self.plan)
+            self._clock = 0.0
+            return
         self.plan = plan_transition(
             self.positions[self.active],
             self.limits,

@@ -196,3 +196,57 @@ def comparison_table(cells: list[dict]) -> str:
         "± is the standard deviation over repeats"
     )
     return "\n".join(lines)
+
+
+def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
+    """Per transition and controller: arrival, lower bound, ratio, RMSE, clipped.
+
+    Uses the first repeat of each cell. A transition is an event whose rest-to-rest
+    lower bound is at least ``MIN_TIMED_TRANSITION_S``.
+    """
+    head = (
+        "sequence",
+        "event",
+        "target",
+        "ctrl",
+        "arrival s",
+        "bound s",
+        "ratio",
+        "RMSE mean°",
+        "clipped",
+    )
+    rows = []
+    sequences = list(dict.fromkeys(seq for seq, _ in results))
+    for seq in sequences:
+        cells = [(ctrl, summaries[0]) for (s, ctrl), summaries in results.items() if s == seq]
+        first = cells[0][1]["arrivals"]
+        for i, ref in enumerate(first):
+            if ref["lower_bound_s"] < MIN_TIMED_TRANSITION_S:
+                continue
+            for ctrl, summary in cells:
+                a = summary["arrivals"][i]
+                arrival = a["arrival_s"]
+                rows.append(
+                    (
+                        seq,
+                        f"{i} (t={a['t']:g} s)",
+                        a.get("target", "–"),
+                        ctrl,
+                        "–" if arrival is None else f"{arrival:.1f}",
+                        f"{a['lower_bound_s']:.1f}",
+                        "–" if arrival is None else f"{arrival / a['lower_bound_s']:.2f}",
+                        f"{a['rmse_mean_deg']:.4f}",
+                        str(a["commands_saturated"]),
+                    )
+                )
+    if not rows:
+        return "no timed transitions"
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    lines = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+    lines += [fmt.format(*r) for r in rows]
+    lines.append(
+        "– : not reached before the next event (within 0.5° and slower than "
+        "0.005 rad/s); bound: MATH.md §11, from the state at the event"
+    )
+    return "\n".join(lines)

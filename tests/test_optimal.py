@@ -468,7 +468,8 @@ def test_estimate_feedback_replans_only_on_drift():
     """The ``estimate`` hook: a replan starts from a set estimate, and a drift
     beyond ``drift_angle`` from the plan triggers a replan; a small one does not."""
     mode = POINT_TURN
-    ctrl = TimeOptimalController(ROVER, mode, TOOptions(max_evaluations=30))
+    # The hook itself, without the built-in EKF that sets it every period.
+    ctrl = TimeOptimalController(ROVER, mode, TOOptions(max_evaluations=30, estimator=False))
     start = Target(kin.icr_to_n((0.0, 0.0)), 0.0, 0.0)
     ctrl.reset(kin.steering_angles_from_n(P, start.n), start)
     ctrl.set_target(Target(kin.icr_to_n((1.0, 0.0)), 0.01, 0.0))
