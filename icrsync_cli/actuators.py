@@ -5,15 +5,58 @@ Each unit's profile generator ramps its speed at ``A_max`` toward the commanded 
 period. The steering angle stops at the mechanical range limits. Faults act on the
 mechanism, not on the profile generator: a blocked unit does not move, a slow unit
 moves at a fraction of its profile speed.
+
+Each function has two implementations of the same arithmetic: numpy for any shape,
+and a per-wheel loop on Python floats for the (N,) arrays of one rover, where numpy
+spends microseconds per tiny operation. Both do the same IEEE operations in the same
+order (``np.clip`` and ``np.minimum`` as comparisons, ``np.sign`` as ``±1``/0, ``x**2``
+as ``x*x``), so they agree to the last bit; ``_small`` picks the loop.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .model import SteeringLimits
+
+#: Largest (N,) array the per-wheel loops handle; larger ones go to numpy.
+SMALL = 64
+
+
+def _small(*arrays) -> bool:
+    """Whether all ``arrays`` are 1-D float arrays of the same length up to ``SMALL``."""
+    n = -1
+    for a in arrays:
+        if not isinstance(a, np.ndarray) or a.ndim != 1 or a.dtype != np.float64:
+            return False
+        if n < 0:
+            n = a.shape[0]
+        elif a.shape[0] != n:
+            return False
+    return 0 <= n <= SMALL
+
+
+def _sign(x: float) -> float:
+    """``np.sign`` of a float: ±1, 0.0 for ±0, NaN for NaN."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0 if x == 0.0 else x
+
+
+def _ramp_scalar(r: float, target: float, accel: float, T: float) -> tuple[float, float]:
+    """``ramp_profile`` of one wheel on floats: end speed and distance."""
+    diff = target - r
+    t_ramp = abs(diff) / accel
+    if not t_ramp <= T and t_ramp == t_ramp:  # np.minimum: NaN stays NaN
+        t_ramp = T
+    signed = _sign(diff) * accel
+    end = r + signed * t_ramp
+    return end, r * t_ramp + 0.5 * signed * (t_ramp * t_ramp) + end * (T - t_ramp)
 
 
 @dataclass(frozen=True)
@@ -59,6 +102,12 @@ def ramp_profile(
     distance : (N,) ndarray
         Angle covered, rad.
     """
+    if _small(rate, target):
+        pairs = [
+            _ramp_scalar(r, t, accel, T)
+            for r, t in zip(rate.tolist(), target.tolist(), strict=True)
+        ]
+        return np.array([e for e, _ in pairs]), np.array([d for _, d in pairs])
     diff = target - rate
     t_ramp = np.minimum(np.abs(diff) / accel, T)
     signed = np.sign(diff) * accel
@@ -92,6 +141,10 @@ def step_actuators(
     -------
     ActuatorState
     """
+    if mobility is None or isinstance(mobility, np.ndarray):
+        m = np.ones_like(state.profile_rate) if mobility is None else mobility
+        if _small(command, state.angle, state.profile_rate, m):
+            return _step_small(state, command, limits, T, m)
     target = np.clip(np.nan_to_num(command), -limits.max_rate, limits.max_rate)
     profile_rate, distance = ramp_profile(state.profile_rate, target, limits.max_accel, T)
     m = np.ones_like(profile_rate) if mobility is None else mobility
@@ -104,6 +157,44 @@ def step_actuators(
     rate = np.where(stopped, 0.0, rate)
     profile_rate = np.where(stopped, 0.0, profile_rate)
     return ActuatorState(angle=angle, rate=rate, profile_rate=profile_rate)
+
+
+def _step_small(
+    state: ActuatorState, command: np.ndarray, limits: SteeringLimits, T: float, m: np.ndarray
+) -> ActuatorState:
+    """``step_actuators`` as a per-wheel loop (see the module docstring)."""
+    Om, Am = limits.max_rate, limits.max_accel
+    lo, hi = limits.min_angle, limits.max_angle
+    big = float(np.finfo(float).max)
+    angles, rates, profiles = [], [], []
+    for c, a, p, mi in zip(
+        command.tolist(),
+        state.angle.tolist(),
+        state.profile_rate.tolist(),
+        m.tolist(),
+        strict=True,
+    ):
+        # np.clip(np.nan_to_num(c), -Om, Om)
+        if c != c:
+            c = 0.0
+        elif c == math.inf:
+            c = big
+        elif c == -math.inf:
+            c = -big
+        c = -Om if c < -Om else c
+        c = Om if c > Om else c
+        p, d = _ramp_scalar(p, c, Am, T)
+        a = a + mi * d
+        r = mi * p
+        if a < lo or a > hi:
+            a = lo if a < lo else hi
+            r = p = 0.0
+        angles.append(a)
+        rates.append(r)
+        profiles.append(p)
+    return ActuatorState(
+        angle=np.array(angles), rate=np.array(rates), profile_rate=np.array(profiles)
+    )
 
 
 def ramp_command(
@@ -135,6 +226,13 @@ def ramp_command(
     ndarray, shape (N,)
         Commanded speeds, rad/s.
     """
+    if _small(delta_s, omega_n):
+        return np.array(
+            [
+                _ramp_command_scalar(d, w, limits.max_accel, limits.max_rate, T)
+                for d, w in zip(delta_s.tolist(), omega_n.tolist(), strict=True)
+            ]
+        )
     excess = delta_s - omega_n * T
     sigma = np.where(excess >= 0.0, 1.0, -1.0)
     A = sigma * limits.max_accel
@@ -143,6 +241,16 @@ def ramp_command(
         rad >= 0.0, omega_n + A * (T - np.sqrt(np.maximum(rad, 0.0))), omega_n + A * T
     )
     return np.clip(omega_c, -limits.max_rate, limits.max_rate)
+
+
+def _ramp_command_scalar(ds: float, wn: float, Am: float, Om: float, T: float) -> float:
+    """``ramp_command`` of one wheel on floats."""
+    excess = ds - wn * T
+    A = 1.0 * Am if excess >= 0.0 else -1.0 * Am
+    rad = T * T - 2.0 * excess / A
+    wc = wn + A * (T - math.sqrt(rad)) if rad >= 0.0 else wn + A * T
+    wc = -Om if wc < -Om else wc  # np.clip
+    return Om if wc > Om else wc
 
 
 def ramp_reachable(
@@ -197,6 +305,16 @@ def command_infeasible(
     relative tolerance absorbs rounding).
     """
     tol = 1e-9
-    too_fast = np.abs(command) > limits.max_rate * (1.0 + tol)
-    too_sharp = np.abs(command - profile_rate) > limits.max_accel * T * (1.0 + tol) + 1e-15
+    fast = limits.max_rate * (1.0 + tol)
+    sharp = limits.max_accel * T * (1.0 + tol) + 1e-15
+    if _small(command, profile_rate):
+        return np.array(
+            [
+                abs(c) > fast or abs(c - p) > sharp
+                for c, p in zip(command.tolist(), profile_rate.tolist(), strict=True)
+            ],
+            dtype=bool,
+        )
+    too_fast = np.abs(command) > fast
+    too_sharp = np.abs(command - profile_rate) > sharp
     return too_fast | too_sharp

@@ -38,6 +38,10 @@ return the minimum-norm one (in the scaled variables ``(v_x, v_y, L omega_z)``,
 
 Only numpy, math, dataclasses and :mod:`icrsync_cli.model` are imported: this is
 part of the pure core.
+
+The public functions validate their arguments. The simulation, whose inputs are
+validated once, calls the unchecked ``_``-prefixed kernels behind them, which do the
+same floating-point operations.
 """
 
 from __future__ import annotations
@@ -210,8 +214,14 @@ def drive_speeds_from_icr(positions, steering_angles, n, k: float) -> np.ndarray
     """
     p = _check_positions(positions)
     s = _check_per_wheel(steering_angles, p.shape[0], "steering_angles")
-    c = wheel_contact_velocity(p, twist_from_icr(n, k))
-    return c[:, 0] * np.cos(s) + c[:, 1] * np.sin(s)
+    nx, ny, nz = _check_vector(n, 3, "n")
+    return _drive_speeds(p, s, float(nx), float(ny), float(nz), float(k))
+
+
+def _drive_speeds(p: np.ndarray, s: np.ndarray, nx: float, ny: float, nz: float, k: float):
+    """``drive_speeds_from_icr`` without the checks: (N,) m/s."""
+    vx, vy, wz = k * ny, -k * nx, k * nz  # twist_from_icr
+    return (vx - wz * p[:, 1]) * np.cos(s) + (vy + wz * p[:, 0]) * np.sin(s)
 
 
 def icr_scale(n, speed: float, mode: str) -> float:
@@ -261,10 +271,15 @@ def icr_scale(n, speed: float, mode: str) -> float:
         raise ValueError("speed must be finite")
     if mode not in (ACKERMANN, POINT_TURN):
         raise ValueError(f"mode must be {ACKERMANN!r} or {POINT_TURN!r}, got {mode!r}")
-    norm = float(np.linalg.norm(nv))
+    return _icr_scale(nv, speed, mode)
+
+
+def _icr_scale(nv: np.ndarray, speed: float, mode: str) -> float:
+    """``icr_scale`` for a finite (3,) float ``nv``, finite ``speed`` and a valid mode."""
+    norm = math.sqrt(nv.dot(nv))  # np.linalg.norm
     if norm == 0.0:
         raise ValueError("n must be nonzero")
-    nx, ny, nz = (float(x) for x in nv)
+    nx, ny, nz = nv.tolist()
     if speed == 0.0:
         return 0.0
     if mode == POINT_TURN:
@@ -329,51 +344,9 @@ def solve_contact(positions, steering_angles, drive_speeds, params: ContactParam
         if not (math.isfinite(val) and val >= 0.0):
             raise ValueError(f"ContactParams.{name} must be finite and >= 0, got {val}")
 
-    wx, wy = p[:, 0], p[:, 1]
-    cs, sn = np.cos(s), np.sin(s)
-    # K_i = C_long h hᵀ + C_lat h⊥ h⊥ᵀ = [[kxx, kxy], [kxy, kyy]]
-    kxx = c_long * cs * cs + c_lat * sn * sn
-    kyy = c_long * sn * sn + c_lat * cs * cs
-    kxy = (c_long - c_lat) * cs * sn
-    # B_i = [I | r_i], r_i = (-wy, wx): B_iᵀ K_i B_i = [[K, K r], [rᵀK, rᵀ K r]].
-    kr_x = kxx * (-wy) + kxy * wx
-    kr_y = kxy * (-wy) + kyy * wx
-    rkr = (-wy) * kr_x + wx * kr_y
-    a = np.array(
-        [
-            [kxx.sum(), kxy.sum(), kr_x.sum()],
-            [kxy.sum(), kyy.sum(), kr_y.sum()],
-            [kr_x.sum(), kr_y.sum(), rkr.sum()],
-        ]
+    twist, e, lateral, longitudinal, drive_effort = _solve_contact(
+        p, s, u, c_lat, c_long, rr, _rms_radius(p)
     )
-    # b = C_long Σ u_i B_iᵀ h_i = C_long Σ u_i (cos s, sin s, wx sin s - wy cos s)
-    b = c_long * np.array([(u * cs).sum(), (u * sn).sum(), (u * (wx * sn - wy * cs)).sum()])
-
-    # Scale omega by the RMS wheel radius so the unknowns share units (m/s).
-    length = math.sqrt(float(np.mean(wx * wx + wy * wy)))
-    if not length > 0.0:
-        length = 1.0
-    d = np.array([1.0, 1.0, 1.0 / length])
-    a_s = a * d[:, None] * d[None, :]
-    b_s = b * d
-    sv = np.linalg.svd(a_s, compute_uv=False)
-    if sv[0] > 0.0 and sv[-1] > _RCOND * sv[0]:
-        xi_s = np.linalg.solve(a_s, b_s)
-    elif sv[0] > 0.0:
-        xi_s = np.linalg.lstsq(a_s, b_s, rcond=_RCOND)[0]
-    else:  # A == 0: no stiffness at all; every twist balances, take the smallest.
-        xi_s = np.zeros(3)
-    twist = xi_s * d
-
-    c = wheel_contact_velocity(p, twist)
-    e = c - u[:, None] * np.column_stack((cs, sn))
-    e_long = e[:, 0] * cs + e[:, 1] * sn
-    e_lat = -e[:, 0] * sn + e[:, 1] * cs
-    longitudinal = -c_long * e_long
-    lateral = -c_lat * e_lat
-    # Rolling resistance costs drive effort only while the wheel rolls: a parked
-    # rover draws no drive current.
-    drive_effort = np.abs(longitudinal) + rr * (np.abs(u) > _ROLLING_SPEED)
     return ContactResult(
         twist=_readonly(twist),
         slip=_readonly(e),
@@ -381,6 +354,92 @@ def solve_contact(positions, steering_angles, drive_speeds, params: ContactParam
         longitudinal=_readonly(longitudinal),
         drive_effort=_readonly(drive_effort),
     )
+
+
+def _rms_radius(p: np.ndarray) -> float:
+    """RMS wheel radius ``L``, m (1 when all wheels are at the origin)."""
+    length = math.sqrt(float(np.mean(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])))
+    return length if length > 0.0 else 1.0
+
+
+try:  # the LAPACK gufuncs behind np.linalg.svd and np.linalg.solve, without checks
+    from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
+    from numpy.linalg._umath_linalg import svd as _gufunc_svd
+
+    def _singular_values(a: np.ndarray) -> np.ndarray:
+        """``np.linalg.svd(a, compute_uv=False)`` of a finite (3, 3) matrix."""
+        return _gufunc_svd(a, signature="d->d")
+
+    def _solve_vector(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``np.linalg.solve(a, b)`` for a regular (3, 3) ``a`` and a vector ``b``."""
+        return _gufunc_solve1(a, b, signature="dd->d")
+
+except ImportError:  # pragma: no cover - a numpy without these private names
+
+    def _singular_values(a: np.ndarray) -> np.ndarray:
+        return np.linalg.svd(a, compute_uv=False)
+
+    _solve_vector = np.linalg.solve
+
+
+def _solve_contact(
+    p: np.ndarray,
+    s: np.ndarray,
+    u: np.ndarray,
+    c_lat: float,
+    c_long: float,
+    rr: float,
+    length: float,
+):
+    """``solve_contact`` without the checks: twist (3,), slip (N, 2), lateral,
+    longitudinal and drive effort (N,), writable. ``length`` is ``_rms_radius(p)``."""
+    wx, wy = p[:, 0], p[:, 1]
+    cs, sn = np.cos(s), np.sin(s)
+    # K_i = C_long h hᵀ + C_lat h⊥ h⊥ᵀ = [[kxx, kxy], [kxy, kyy]]
+    kxx = c_long * cs * cs + c_lat * sn * sn
+    kyy = c_long * sn * sn + c_lat * cs * cs
+    kxy = (c_long - c_lat) * cs * sn
+    # B_i = [I | r_i], r_i = (-wy, wx): B_iᵀ K_i B_i = [[K, K r], [rᵀK, rᵀ K r]].
+    mwy = -wy
+    kr_x = kxx * mwy + kxy * wx
+    kr_y = kxy * mwy + kyy * wx
+    rkr = mwy * kr_x + wx * kr_y
+    sxy, sx, sy = kxy.sum(), kr_x.sum(), kr_y.sum()
+    a = np.array(
+        [
+            [kxx.sum(), sxy, sx],
+            [sxy, kyy.sum(), sy],
+            [sx, sy, rkr.sum()],
+        ]
+    )
+    # b = C_long Σ u_i B_iᵀ h_i = C_long Σ u_i (cos s, sin s, wx sin s - wy cos s)
+    b = c_long * np.array([(u * cs).sum(), (u * sn).sum(), (u * (wx * sn - wy * cs)).sum()])
+
+    # Scale omega by the RMS wheel radius so the unknowns share units (m/s).
+    d = np.array([1.0, 1.0, 1.0 / length])
+    a_s = a * d[:, None] * d[None, :]
+    b_s = b * d
+    sv = _singular_values(a_s)
+    if sv[0] > 0.0 and sv[-1] > _RCOND * sv[0]:
+        xi_s = _solve_vector(a_s, b_s)
+    elif sv[0] > 0.0:
+        xi_s = np.linalg.lstsq(a_s, b_s, rcond=_RCOND)[0]
+    else:  # A == 0: no stiffness at all; every twist balances, take the smallest.
+        xi_s = np.zeros(3)
+    twist = xi_s * d
+
+    vx, vy, wz = twist.tolist()
+    e = np.empty((p.shape[0], 2))  # c - u h, c from wheel_contact_velocity
+    e[:, 0] = (vx - wz * wy) - u * cs
+    e[:, 1] = (vy + wz * wx) - u * sn
+    e_long = e[:, 0] * cs + e[:, 1] * sn
+    e_lat = -e[:, 0] * sn + e[:, 1] * cs
+    longitudinal = -c_long * e_long
+    lateral = -c_lat * e_lat
+    # Rolling resistance costs drive effort only while the wheel rolls: a parked
+    # rover draws no drive current.
+    drive_effort = np.abs(longitudinal) + rr * (np.abs(u) > _ROLLING_SPEED)
+    return twist, e, lateral, longitudinal, drive_effort
 
 
 def _sinc(x: float) -> float:
@@ -417,11 +476,18 @@ def integrate_pose(pose, twist, T: float) -> np.ndarray:
         wrapped to ``[-pi, pi]`` (use ``numpy.unwrap`` on a series for a
         continuous heading).
     """
-    x, y, yaw = _check_vector(pose, 3, "pose")
-    vx, vy, wz = _check_vector(twist, 3, "twist")
+    x, y, yaw = _check_vector(pose, 3, "pose").tolist()
+    vx, vy, wz = _check_vector(twist, 3, "twist").tolist()
     T = float(T)
     if not math.isfinite(T):
         raise ValueError("T must be finite")
+    return np.array(_integrate_pose(x, y, yaw, vx, vy, wz, T))
+
+
+def _integrate_pose(
+    x: float, y: float, yaw: float, vx: float, vy: float, wz: float, T: float
+) -> tuple[float, float, float]:
+    """``integrate_pose`` on checked scalars: the new ``(x, y, yaw)``."""
     theta = wz * T
     a = _sinc(theta)  # sin θ / θ
     half = 0.5 * theta
@@ -429,10 +495,8 @@ def integrate_pose(pose, twist, T: float) -> np.ndarray:
     dx_body = (a * vx - bcoef * vy) * T
     dy_body = (bcoef * vx + a * vy) * T
     cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            x + cy * dx_body - sy * dy_body,
-            y + sy * dx_body + cy * dy_body,
-            math.remainder(yaw + theta, 2.0 * math.pi),
-        ]
+    return (
+        x + cy * dx_body - sy * dy_body,
+        y + sy * dx_body + cy * dy_body,
+        math.remainder(yaw + theta, 2.0 * math.pi),
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -73,9 +74,12 @@ class ChartState:
     q: np.ndarray
     qdot: np.ndarray
 
-    @property
+    @cached_property
     def n(self) -> np.ndarray:
-        return kin.canonical_n(kin.n_from_q(self.q, self.chart))
+        """Unit homogeneous ICR of ``q``, canonical sign, (3,); computed once, read-only."""
+        n = kin.canonical_n(kin.n_from_q(self.q, self.chart))
+        n.setflags(write=False)
+        return n
 
 
 @dataclass(frozen=True)
@@ -156,18 +160,24 @@ def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: 
     Returns
     -------
     alpha_max : float
-        Chart units per s^2; negative when no acceleration along ``d`` is feasible.
+        Chart units per s^2; negative when no acceleration along ``d`` is feasible,
+        also when the wheels' intervals of feasible ``alpha`` do not intersect.
     """
     c = J @ direction
     bound = math.inf
+    least = 0.0  # every wheel's interval must also reach this far up
     tiny = 1e-12
-    for ci, gi in zip(c, g, strict=True):
+    for ci, gi in zip(c.tolist(), np.asarray(g, dtype=float).tolist(), strict=True):
         if ci > tiny:
             bound = min(bound, (A_max - gi) / ci)
+            least = max(least, (-A_max - gi) / ci)
         elif ci < -tiny:
             bound = min(bound, (A_max + gi) / (-ci))
+            least = max(least, (gi - A_max) / (-ci))
         elif abs(gi) > A_max:
             return -1.0
+    if bound >= 0.0 and least > bound:
+        return -1.0
     return bound
 
 
@@ -175,9 +185,13 @@ def project_to_polygon(a_des: np.ndarray, G: np.ndarray, h: np.ndarray) -> tuple
     """Point of ``{a : G a <= h}`` nearest (Euclidean) to ``a_des``, in 2-D.
 
     The optimum of a 2-D convex projection lies at ``a_des`` itself, at its
-    projection onto one constraint line, or at a vertex, so all candidates are
-    enumerated. An empty polygon returns the point that minimises the largest
-    violation (a 3-variable LP) and ``False``.
+    projection onto one constraint line, or at a vertex. A line interior can only be
+    optimal for a line that ``a_des`` violates, and a feasible projection onto such a
+    line is optimal; a vertex only for a pair with at least one violated line. So
+    ``a_des`` is tried first, then the projections onto the violated lines, and the
+    vertices of those pairs only when no such projection is feasible. An empty
+    polygon returns the point that minimises the largest violation (a 3-variable LP)
+    and ``False``.
 
     Parameters
     ----------
@@ -190,32 +204,138 @@ def project_to_polygon(a_des: np.ndarray, G: np.ndarray, h: np.ndarray) -> tuple
     a : (2,) ndarray
     feasible : bool
     """
-    norms = np.linalg.norm(G, axis=1)
-    keep = norms > 1e-12
-    if not np.all(h[~keep] >= -1e-12):
-        return _least_violation(G[keep], h[keep], norms[keep]), False
-    G = G[keep] / norms[keep, None]
-    h = h[keep] / norms[keep]
-    tol = 1e-10 * max(1.0, float(np.max(np.abs(h))) if h.size else 1.0)
-    if h.size == 0 or np.all(G @ a_des <= h + tol):
+    # A raw ``G a <= h`` with every ``h >= 0`` (no zero row can then be violated) and a
+    # moderate ``a`` passes the normalized test below too, whose tolerance (1e-10)
+    # dwarfs the rounding of the normalization (~1e-15 |a|): the same answer, cheaper.
+    if (
+        h.size
+        and abs(float(a_des[0])) + abs(float(a_des[1])) <= 1e4
+        and (G @ a_des <= h).all()
+        and h.min() >= 0.0
+    ):
         return a_des.copy(), True
-    # Projections onto each line.
-    cand = [a_des[None, :] - (G @ a_des - h)[:, None] * G]
-    # Vertices of every pair of lines.
-    i, j = np.triu_indices(G.shape[0], k=1)
-    det = G[i, 0] * G[j, 1] - G[i, 1] * G[j, 0]
-    ok = np.abs(det) > 1e-12
-    i, j, det = i[ok], j[ok], det[ok]
-    vx = (h[i] * G[j, 1] - h[j] * G[i, 1]) / det
-    vy = (G[i, 0] * h[j] - G[j, 0] * h[i]) / det
-    cand.append(np.column_stack([vx, vy]))
-    cand = np.vstack(cand)
-    feasible = np.all(cand @ G.T <= h[None, :] + tol, axis=1)
-    if not np.any(feasible):
-        return _least_violation(G, h, np.ones(G.shape[0])), False
+    norms = np.sqrt((G * G).sum(axis=1))
+    keep = norms > 1e-12
+    if not keep.all():
+        if not np.all(h[~keep] >= -1e-12):
+            return _least_violation(G[keep], h[keep], norms[keep]), False
+        G, h, norms = G[keep], h[keep], norms[keep]
+    if h.size == 0:
+        return a_des.copy(), True
+    G = G / norms[:, None]
+    h = h / norms
+    tol = 1e-10 * max(1.0, float(np.abs(h).max()))
+    Ga = G @ a_des
+    bound = h + tol
+    if (Ga <= bound).all():
+        return a_des.copy(), True
+    violated = Ga > h - tol  # also the lines a_des meets within tol: more candidates
+    lines = np.flatnonzero(violated)
+    # Projections onto each violated line.
+    cand = a_des[None, :] - (Ga[lines] - h[lines])[:, None] * G[lines]
+    feasible = (cand @ G.T <= bound).all(axis=1)
+    if not feasible.any():
+        # Vertices of the pairs of lines with at least one violated.
+        i, j = _pairs(G.shape[0])
+        some = violated[i] | violated[j]
+        i, j = i[some], j[some]
+        det = G[i, 0] * G[j, 1] - G[i, 1] * G[j, 0]
+        ok = np.abs(det) > 1e-12
+        i, j, det = i[ok], j[ok], det[ok]
+        cand = np.empty((i.size, 2))
+        cand[:, 0] = (h[i] * G[j, 1] - h[j] * G[i, 1]) / det
+        cand[:, 1] = (G[i, 0] * h[j] - G[j, 0] * h[i]) / det
+        feasible = (cand @ G.T <= bound).all(axis=1)
+        if not feasible.any():
+            return _least_violation(G, h, np.ones(G.shape[0])), False
     cand = cand[feasible]
-    best = int(np.argmin(np.sum((cand - a_des) ** 2, axis=1)))
+    d = cand - a_des
+    best = int(np.argmin((d * d).sum(axis=1)))
     return cand[best], True
+
+
+def _min_nan(a: float, b: float) -> float:
+    """``np.minimum(a, b)`` of two floats: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return b if b < a else a
+
+
+def _nanmin(values: list[float]) -> float:
+    """``np.min`` of a non-empty list of floats: NaN if any is NaN."""
+    for v in values:
+        if v != v:
+            return math.nan
+    return min(values)
+
+
+def _last_row_jacobian(U: np.ndarray, W: np.ndarray, grad) -> np.ndarray:
+    """``J`` (N, 2) at the last row of ``kinematics.chart_terms_batch`` output.
+
+    ``kinematics.jacobian_batch`` of that row, on floats (the same operations).
+    """
+    u, w = U[-1].tolist(), W[-1].tolist()
+    if grad is None:  # cartesian
+        rows = []
+        for ui, wi in zip(u, w, strict=True):
+            r2 = ui * ui + wi * wi
+            rows.append((-wi / r2, ui / r2))
+        return np.array(rows)
+    dU0, dU1, dW0, dW1 = (np.broadcast_to(c[-1], (len(u),)).tolist() for c in grad)
+    rows = []
+    for ui, wi, a0, a1, b0, b1 in zip(u, w, dU0, dU1, dW0, dW1, strict=True):
+        r2 = ui * ui + wi * wi
+        rows.append(((ui * b0 - wi * a0) / r2, (ui * b1 - wi * a1) / r2))
+    return np.array(rows)
+
+
+def _inside_polygon(
+    a: np.ndarray,
+    J: np.ndarray,
+    g: np.ndarray,
+    J1: np.ndarray,
+    J1v: np.ndarray,
+    A: float,
+    Om: float,
+    T: float,
+) -> bool:
+    """Whether ``project_to_polygon`` would return ``a`` itself for SM's polygon.
+
+    The polygon is ``G = [J; -J; T J1; -T J1]``, ``h = [A - g; A + g; Om - J1v;
+    Om + J1v]`` (MATH.md §4). The rows are tested as ``project_to_polygon``'s raw
+    shortcut tests them, wheel by wheel, without building ``G`` and ``h``; False
+    means "not shown", and the caller then projects.
+    """
+    if abs(float(a[0])) + abs(float(a[1])) > 1e4:
+        return False
+    c, c1 = (J @ a).tolist(), (J1 @ a).tolist()
+    for ci, gi, di, ri in zip(c, g.tolist(), c1, J1v.tolist(), strict=True):
+        up, down = A - gi, A + gi  # the rows J and -J
+        fast, slow = Om - ri, Om + ri  # the rows T J1 and -T J1
+        tdi = T * di
+        if not (
+            up >= 0.0
+            and down >= 0.0
+            and fast >= 0.0
+            and slow >= 0.0
+            and ci <= up
+            and -ci <= down
+            and tdi <= fast
+            and -tdi <= slow
+        ):
+            return False
+    return True
+
+
+_PAIR_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(m, k=1)``, cached (it costs more than the projection)."""
+    pairs = _PAIR_CACHE.get(m)
+    if pairs is None:
+        pairs = _PAIR_CACHE[m] = np.triu_indices(m, k=1)
+    return pairs
 
 
 def _least_violation(G: np.ndarray, h: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -342,6 +462,8 @@ class SynchronizedController:
         self.target_q: np.ndarray | None = None
         self.reference_distance = 1.0
         self.observer: DriveObserver | None = None
+        self._lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
+        self._lookahead_T = np.array([k * self.T for k in LOOKAHEAD_STEPS])
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -351,7 +473,10 @@ class SynchronizedController:
         # The run starts from the homed, aligned steering (the drives' own encoders
         # after homing), so the observer starts from it with a small variance.
         self.observer = DriveObserver(
-            initial_angles, self.limits, self.T, noise.angle_noise**2,
+            initial_angles,
+            self.limits,
+            self.T,
+            noise.angle_noise**2,
             initial_variance=HOMED_ANGLE_STD**2,
         )
         self.ekf = None
@@ -387,28 +512,45 @@ class SynchronizedController:
         angle_now = self.observer.update(measurement.angle)
         detections: tuple[tuple[int, str], ...] = ()
         estimate = cov = None
+        path = None
+        all_active = bool(self.active.all())
         if self.ekf is not None:
-            estimate, cov, detections = self._estimate(measurement)
+            estimate, cov, detections, path = self._estimate(measurement, all_active)
             state = estimate
+            if detections:
+                all_active = bool(self.active.all())
         else:
             state = self.state
-        a, infeasible = self._acceleration(state)
-        qdot_next = state.qdot + self.T * a
+        a, infeasible = self._acceleration(state, path, all_active)
+        T = self.T
         if self.options.saturation == SATURATION_PAPER:
-            qdot_next = self._scale_velocity(state.q, qdot_next)
-        q_next = state.q + 0.5 * self.T * (state.qdot + qdot_next)
+            qdot_next = self._scale_velocity(state.q, state.qdot + T * a)
+            qd0, qd1 = float(qdot_next[0]), float(qdot_next[1])
+        else:
+            qd0 = float(state.qdot[0]) + T * float(a[0])
+            qd1 = float(state.qdot[1]) + T * float(a[1])
+        # Bilinear integration, q + T/2 (q̇ + q̇_next), on scalars.
+        half_T = 0.5 * T
+        q_next = np.array(
+            [
+                float(state.q[0]) + half_T * (float(state.qdot[0]) + qd0),
+                float(state.q[1]) + half_T * (float(state.qdot[1]) + qd1),
+            ]
+        )
+        qdot_next = np.array([qd0, qd1])
         plan = ChartState(self.chart, q_next, qdot_next)
         planned = kin.steering_angles(self.positions, q_next, self.chart)
-        rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
-        rate = np.where(self.active, rate, 0.0)
+        rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, T)
+        if not all_active:
+            rate = np.where(self.active, rate, 0.0)
         self.observer.predict(rate)
         self.state = plan
         if self.ekf is not None:
             # The prediction is the controller's plan (paper §III-A).
-            self.ekf.predict(np.concatenate([q_next, qdot_next]))
+            self.ekf.predict(np.array([q_next[0], q_next[1], qd0, qd1]))
         return Command(
             rate=rate,
-            angle=np.where(self.active, planned, np.nan),
+            angle=planned if all_active else np.where(self.active, planned, np.nan),
             icr=(estimate or plan).n,
             plan=plan,
             infeasible=infeasible,
@@ -435,59 +577,113 @@ class SynchronizedController:
         if not ok and previous[2]:
             self.ekf.set_state(previous[0], previous[1])
 
-    def _estimate(self, measurement: Measurement):
-        """EKF update (or §III-B initialization) and fault detection."""
+    def _estimate(self, measurement: Measurement, all_active: bool):
+        """EKF update (or §III-B initialization) and fault detection.
+
+        ``all_active`` is ``self.active.all()``. Returns the estimate, its covariance,
+        the detections and the ``_path_terms`` of the estimate (None when a detection
+        changed the estimate or the wheels).
+        """
         ekf = self.ekf
-        z = np.concatenate([measurement.angle, measurement.rate])
-        usable = self.active & np.isfinite(measurement.angle) & np.isfinite(measurement.rate)
+
+        def usable() -> np.ndarray:
+            return self.active & np.isfinite(measurement.angle) & np.isfinite(measurement.rate)
+
         if not ekf.initialized:
-            self._initialize(measurement, usable, self.state.q)
+            self._initialize(measurement, usable(), self.state.q)
         else:
-            ekf.update(z, self.active)
+            ekf.update(
+                np.concatenate([measurement.angle, measurement.rate]),
+                None if all_active else self.active,
+            )
             if ekf.dof:
                 self._nis_ratio.append(ekf.nis / ekf.dof)
             # Diverged: the windowed NIS fails the chi-square test *and* is several
             # times its expectation. The drives' own small corrections and the ramp
             # ripple are not in the measurement model, so the test alone fires on a
-            # healthy filter, and every re-initialization jolts the plan.
+            # healthy filter, and every re-initialization jolts the plan. (The cheap
+            # tests come first; all three are side-effect free.)
+            window = self._nis_ratio
             if (
-                ekf.diverged(self.options.divergence_threshold)
-                and len(self._nis_ratio) == self._nis_ratio.maxlen
-                and float(np.mean(self._nis_ratio)) > DIVERGENCE_NIS_RATIO
+                len(window) == window.maxlen
+                and sum(window) / len(window) > DIVERGENCE_NIS_RATIO
+                and ekf.diverged(self.options.divergence_threshold)
             ):
                 self.reinitializations += 1
                 self._nis_ratio.clear()
-                self._initialize(measurement, usable, self.state.q)
+                self._initialize(measurement, usable(), self.state.q)
         if not ekf.initialized:
-            return None, None, ()
+            return None, None, (), None
         detections = ()
+        x = ekf._x
+        path = self._path_terms(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
         if self.detector is not None:
-            expected = kin.steering_angles(self.positions, ekf.q, self.chart)
-            wheel = self.detector.update(measurement.angle - expected, self.active)
+            # path[3][0] are the steering angles at the estimate, all wheels.
+            wheel = self.detector.update(measurement.angle - path[3][0], self.active)
             if wheel is not None:
                 self.active[wheel] = False
                 detections = ((wheel, self.detector.reason),)
                 # Re-fit without the wheel, so its pull on the estimate goes at once.
-                self._initialize(measurement, usable & self.active, ekf.q)
-        estimate = ChartState(self.chart, ekf.q.copy(), ekf.qdot.copy())
-        return estimate, ekf.P.copy(), detections
+                self._initialize(measurement, usable() & self.active, ekf.q)
+                path = None
+        estimate = ChartState(self.chart, ekf.q, ekf.qdot)  # both are copies
+        return estimate, ekf.P, detections, path
 
     # -- internals ---------------------------------------------------------
-    def _acceleration(self, state: ChartState) -> tuple[np.ndarray, bool]:
+    def _path_terms(self, q0: float, q1: float, v0: float, v1: float):
+        """``U``, ``W`` of every wheel along the path to the target, in one batch.
+
+        Rows ``0 .. TRAVEL_SAMPLES - 1`` are the straight chart path
+        ``q + lam (target - q)`` (``lam`` in ``linspace(0, 1, TRAVEL_SAMPLES)``, so
+        row 0 is ``q`` itself) and the last row is the next position ``q + T q̇``.
+
+        Returns
+        -------
+        U, W : ndarray, shape (TRAVEL_SAMPLES + 1, N)
+        grad : tuple or None
+            As ``kinematics.chart_terms_batch``.
+        angles : ndarray, shape (TRAVEL_SAMPLES, N)
+            Steering angles along the path, rad.
+        """
+        T = self.T
+        d0, d1 = float(self.target_q[0]) - q0, float(self.target_q[1]) - q1
+        rows = [(q0 + lam * d0, q1 + lam * d1) for lam in self._lam.tolist()]
+        rows.append((q0 + T * v0, q1 + T * v1))
+        U, W, grad = kin.chart_terms_batch(self.positions, np.array(rows), self.chart)
+        return U, W, grad, kin.angles_from_UW(U[:-1], W[:-1])
+
+    def _acceleration(
+        self, state: ChartState, path=None, all_active: bool | None = None
+    ) -> tuple[np.ndarray, bool]:
+        """The ICR acceleration of this period (eq. 4-8, MATH.md §4), and infeasible.
+
+        ``path`` is ``_path_terms`` at ``state`` when the caller already has it, and
+        ``all_active`` is ``self.active.all()``.
+        """
         g_kv, g_ka = self.gains.kv, self.gains.ka
+        T = self.T
+        q, qdot = state.q, state.qdot
+        q0, q1 = float(q[0]), float(q[1])
+        v0, v1 = float(qdot[0]), float(qdot[1])
+        t0, t1 = float(self.target_q[0]), float(self.target_q[1])
+        d0, d1 = t0 - q0, t1 - q1  # toward the target
         if self.mode == POINT_TURN:
-            force = potential_field(
-                state.q, self.target_q, self.gains.repulsion, self.reference_distance
-            )
+            # potential_field (eq. 7) on scalars, the same operations
+            scale = _min_nan(1.0, math.sqrt(d0 * d0 + d1 * d1) / max(self.reference_distance, 1e-9))
+            f0, f1 = d0 + 0.0, d1 + -self.gains.repulsion * q1 * scale  # f_a + f_r
         else:
-            force = self.target_q - state.q
-        P = self.positions[self.active]
-        J, g = kin.jacobian_and_second_order(P, state.q, state.qdot, self.chart)
+            f0, f1 = d0, d1
+        active = self.active
+        if all_active is None:
+            all_active = bool(active.all())
+        P = self.positions if all_active else self.positions[active]
+        chart = self.chart
+        J, g = kin.jacobian_and_second_order(P, q, qdot, chart)
         A = (1.0 - self.options.margin) * self.limits.max_accel
         Om = (1.0 - self.options.margin) * self.limits.max_rate
-        v_des = g_kv * force
+        vd0, vd1 = g_kv * f0, g_kv * f1
         if self.options.saturation == SATURATION_PAPER:
-            a_des = g_ka * (v_des - state.qdot)
+            a_des = g_ka * (np.array([vd0, vd1]) - qdot)
             norm = float(np.linalg.norm(a_des))
             if norm < 1e-15:
                 return np.zeros(2), False
@@ -498,11 +694,22 @@ class SynchronizedController:
             G = np.vstack([J, -J])
             h = np.concatenate([A - g, A + g])
             return project_to_polygon(np.zeros(2), G, h)[0], True
+        if path is None:
+            path = self._path_terms(q0, q1, v0, v1)
+        U, W, grad, angles = path
+        if not all_active:
+            # (C order, as the sum over the path below must add in the same order.)
+            U, W = U[:, active], W[:, active]
+            angles = np.ascontiguousarray(angles[:, active])
+            if grad is not None:
+                grad = tuple(c[:, active] if c.shape[1] > 1 else c for c in grad)
         # The speed limit binds at the *next* ICR position: J changes along the path,
         # and evaluating it here lets the wheel rates outrun Omega_max (MATH.md §4).
-        q_ahead = state.q + self.T * state.qdot
-        J1 = kin.jacobian(P, q_ahead, self.chart)
-        J1v = J1 @ state.qdot
+        # That is the last row of the path terms. (The products with J stay matrix
+        # products: BLAS rounds them differently from written-out sums, and the
+        # closed loop through the EKF amplifies any rounding difference.)
+        J1 = _last_row_jacobian(U, W, grad)
+        J1v = J1 @ qdot
         # Ask only for an ICR speed the wheels can reach, keeping the field's
         # direction; otherwise the projection trades direction for speed and the ICR
         # leaves the field's path toward a frontier.
@@ -512,44 +719,56 @@ class SynchronizedController:
         # "Remaining" is the angle each wheel still turns along the straight chart
         # path to the target (its total variation), not the plain difference: a
         # wheel that must swing out and back would otherwise stall the whole ICR.
-        remaining = self._remaining_travel(P, state.q)
-        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * remaining))
+        remaining = np.abs(angles[1:] - angles[:-1]).sum(axis=0)
+        brake = 2.0 * self.options.braking * A
+        # np.minimum(Om, np.sqrt(brake * remaining)) on floats (NaN stays NaN)
+        cap = [_min_nan(Om, math.sqrt(brake * r)) for r in remaining.tolist()]
+        v_des = np.array([vd0, vd1])
         implied = np.abs(J1 @ v_des)
         # Look ahead along the desired velocity too: where J grows along the path
         # (the ICR passing near a wheel) the speed must come down before the wheel
         # rate does, since braking takes Omega_max / A_max (about 5 s here). The
         # look-ahead uses the speed the wheels allow now and stops at the target.
-        speed = float(np.linalg.norm(v_des))
+        # All LOOKAHEAD_STEPS points are evaluated at once.
+        speed = kin.vector_norm(v_des)
         if speed > 0.0:
-            reachable = speed * min(1.0, float(np.min(cap / np.maximum(implied, 1e-300))))
-            distance = float(np.linalg.norm(self.target_q - state.q))
-            heading = v_des / speed
-            for k in LOOKAHEAD_STEPS:
-                ahead = min(k * self.T * reachable, distance)
-                Jk = kin.jacobian(P, state.q + ahead * heading, self.chart)
-                implied = np.maximum(implied, np.abs(Jk @ v_des))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(implied > cap, cap / implied, 1.0)
-        v_des = v_des * float(np.min(ratio))
-        a_des = g_ka * (v_des - state.qdot)
-        G_accel = np.vstack([J, -J])
-        h_accel = np.concatenate([A - g, A + g])
-        G = np.vstack([G_accel, self.T * J1, -self.T * J1])
-        h = np.concatenate([h_accel, Om - J1v, Om + J1v])
+            # min(cap / np.maximum(implied, 1e-300)) on floats, NaN as np.min gives it
+            least = _nanmin(
+                [
+                    c / (m if m != m or m > 1e-300 else 1e-300)
+                    for c, m in zip(cap, implied.tolist(), strict=True)
+                ]
+            )
+            reachable = speed * min(1.0, least)
+            distance = kin.vector_norm(self.target_q - q)
+            h0, h1 = vd0 / speed, vd1 / speed  # the heading, v_des / speed
+            # q + min(k T reachable, distance) heading, on floats
+            qs = []
+            for kT in self._lookahead_T.tolist():
+                ahead = min(kT * reachable, distance)
+                qs.append((q0 + ahead * h0, q1 + ahead * h1))
+            qs = np.array(qs)
+            Jk = np.empty((qs.shape[0], P.shape[0], 2))
+            Jk[:, :, 0], Jk[:, :, 1] = kin.jacobian_batch(*kin.chart_terms_batch(P, qs, chart))
+            implied = np.maximum(implied, np.abs(Jk @ v_des).max(axis=0))
+        ratios = [c / m for c, m in zip(cap, implied.tolist(), strict=True) if m > c]
+        if ratios:  # the wheels whose implied rate exceeds their cap
+            ratio = min(ratios)
+            vd0, vd1 = vd0 * ratio, vd1 * ratio
+        a_des = np.array([g_ka * (vd0 - v0), g_ka * (vd1 - v1)])
+        if _inside_polygon(a_des, J, g, J1, J1v, A, Om, T):
+            return a_des, False  # what project_to_polygon returns then, without G and h
+        TJ1 = T * J1
+        G = np.concatenate([J, -J, TJ1, -TJ1])
+        h = np.concatenate([A - g, A + g, Om - J1v, Om + J1v])
         a, feasible = project_to_polygon(a_des, G, h)
         if not feasible:
             # Keep the acceleration limit, which the drives cannot exceed, and let the
             # speed use its margin: the least violation of all constraints at once
             # would disregard a_des and can steer the ICR toward a frontier.
-            a, _ = project_to_polygon(a_des, G_accel, h_accel)
+            n2 = 2 * P.shape[0]
+            a, _ = project_to_polygon(a_des, G[:n2], h[:n2])
         return a, not feasible
-
-    def _remaining_travel(self, P: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Total angle each wheel turns along the straight chart path to the target."""
-        lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
-        qs = q[None, :] + lam[:, None] * (self.target_q - q)[None, :]
-        angles = np.array([kin.steering_angles(P, qi, self.chart) for qi in qs])
-        return np.sum(np.abs(np.diff(angles, axis=0)), axis=0)
 
     def _scale_velocity(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """The paper's post-hoc speed scaling (§II-A): exact since eq. 3 is linear."""
@@ -605,8 +824,14 @@ class NaiveController:
             rate = self.limits.max_rate * delta / peak
             cap = np.sqrt(2.0 * self.limits.max_accel * np.abs(delta))
             rate = np.sign(rate) * np.minimum(np.abs(rate), cap)
-        P = self.positions[self.active]
-        self._fit_n = kin.fit_icr(P, angle[self.active], n0=self._fit_n, iterations=5)
+        if self.active.all():
+            P, fitted = self.positions, angle
+        else:
+            P, fitted = self.positions[self.active], angle[self.active]
+        # fit_icr, not the fast fit_icr_rmse: five iterations do not converge where
+        # the wheels disagree (a blocked one), and there two paths that round
+        # differently can end up apart, and so can the drive speeds.
+        self._fit_n = kin.fit_icr(P, fitted, n0=self._fit_n, iterations=5)
         return Command(
             rate=rate, angle=np.where(self.active, self.target_angles, np.nan), icr=self._fit_n
         )

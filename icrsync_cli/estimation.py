@@ -21,7 +21,7 @@ from statistics import NormalDist
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import ramp_profile
+from .actuators import _ramp_scalar, _small, ramp_profile
 from .model import SteeringLimits
 
 
@@ -66,31 +66,64 @@ class DriveObserver:
 
     def update(self, measured_angle: np.ndarray) -> np.ndarray:
         """Correct with measured angles (NaN entries are skipped); returns the estimate."""
-        if self.R <= 0.0:
-            ok = np.isfinite(measured_angle)
-            self.angle = np.where(ok, measured_angle, self.angle)
-            self.P = np.zeros_like(self.P)
-            return self.angle
         z = np.asarray(measured_angle, dtype=float)
         ok = np.isfinite(z)
-        K = np.where(ok, self.P / (self.P + self.R), 0.0)
-        self.angle = self.angle + K * np.where(ok, z - self.angle, 0.0)
+        all_ok = bool(ok.all())
+        if self.R <= 0.0:
+            self.angle = z.copy() if all_ok else np.where(ok, z, self.angle)
+            self.P = np.zeros_like(self.P)
+            return self.angle
+        if all_ok:
+            K = self.P / (self.P + self.R)
+            self.angle = self.angle + K * (z - self.angle)
+        else:
+            K = np.where(ok, self.P / (self.P + self.R), 0.0)
+            self.angle = self.angle + K * np.where(ok, z - self.angle, 0.0)
         self.P = (1.0 - K) * self.P
         return self.angle
 
     def predict(self, command: np.ndarray) -> None:
         """Advance the model by one period under the speed command, rad/s."""
-        target = np.clip(command, -self.limits.max_rate, self.limits.max_rate)
-        self.profile_rate, distance = ramp_profile(
-            self.profile_rate, target, self.limits.max_accel, self.T
-        )
-        self.angle = np.clip(self.angle + distance, self.limits.min_angle, self.limits.max_angle)
+        lim = self.limits
+        Om, lo, hi = lim.max_rate, lim.min_angle, lim.max_angle
+        if _small(command, self.profile_rate, self.angle):
+            # The numpy branch below, wheel by wheel on floats (actuators module).
+            rates, angles = [], []
+            for c, r, a in zip(
+                command.tolist(), self.profile_rate.tolist(), self.angle.tolist(), strict=True
+            ):
+                c = -Om if c < -Om else c  # np.clip
+                c = Om if c > Om else c
+                r, d = _ramp_scalar(r, c, lim.max_accel, self.T)
+                a = a + d
+                a = lo if a < lo else a
+                rates.append(r)
+                angles.append(hi if a > hi else a)
+            self.profile_rate, self.angle = np.array(rates), np.array(angles)
+        else:
+            target = np.clip(command, -Om, Om)
+            self.profile_rate, distance = ramp_profile(
+                self.profile_rate, target, lim.max_accel, self.T
+            )
+            self.angle = np.clip(self.angle + distance, lo, hi)
         self.P = self.P + self.Q
 
 
 # ---------------------------------------------------------------------------
 # The ICR extended Kalman filter (paper §III, MATH.md §3 and §9)
 # ---------------------------------------------------------------------------
+
+_INV_PI = 1.0 / math.pi
+
+try:  # the LAPACK gufunc behind np.linalg.solve, without its ~4 µs of checks
+    from numpy.linalg._umath_linalg import solve as _gufunc_solve
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``np.linalg.solve`` for a (4, 4) system known to be regular."""
+        return _gufunc_solve(a, b, signature="dd->d")
+
+except ImportError:  # pragma: no cover - a numpy without the private module
+    _solve = np.linalg.solve
 
 #: Variance used in place of a zero sensor variance (an exact sensor), rad^2 or
 #: rad^2/s^2, so that the innovation covariance stays invertible.
@@ -280,6 +313,7 @@ class IcrEKF:
         self.r = np.where(r > 0.0, r, VARIANCE_FLOOR)
         self._rinv = 1.0 / self.r
         self._b = positions[:, 1] - 1j * positions[:, 0]  # wy - i wx
+        self._b_conj = self._b.conj()
         self._eye4 = np.eye(4)
         self._x = np.zeros(4)
         self._P = np.eye(4)
@@ -376,32 +410,33 @@ class IcrEKF:
         formulas of MATH.md §3 in half the array operations.
         """
         N = self.N
-        q0, q1, v0, v1 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
-        H = np.zeros((2 * N, 4))
+        q0, q1, v0, v1 = (float(c) for c in x)
         if self.chart == kin.CARTESIAN:
-            # Z = (y - wy) - i (x - wx), ∇Z = (-i, 1), ∇²Z = 0
+            # Z = (y - wy) - i (x - wx), ∇Z = (-i, 1), ∇²Z = 0, L = 1/Z, D = Ż/Z. Row i
+            # of H is (-Re L, Im L, 0, 0) and (Re G, -Im G, -Re L, Im L), G = D L: the
+            # float view of the complex pairs (-conj L, 0) and (conj G, -conj L).
             Z = complex(q1, -q0) - self._b
-            L = 1.0 / Z
-            D = complex(v1, -v0) * L  # Ż / Z
-            G = D * L  # Ż / Z²
-            H[:N, 0] = -L.real
-            H[:N, 1] = L.imag
-            H[N:, 0] = G.real
-            H[N:, 1] = -G.imag
-        else:
-            # Z = -i sp e^{iθ} - cp b, b = wy - i wx (MATH.md §2 unisphere)
-            sp, cp = math.sin(q0), math.cos(q0)
-            E = complex(math.cos(q1), math.sin(q1))
-            Z = (-1j * sp) * E - cp * self._b
-            L = 1.0 / Z
-            A = ((-1j * cp) * E + sp * self._b) * L  # Z_φ / Z
-            B = (sp * E) * L  # Z_θ / Z
-            D = A * v0 + B * v1  # Ż / Z
-            # ∇²Z v = (-Z v0 + cp E v1, cp E v0 + i sp E v1)
-            H[:N, 0] = A.imag
-            H[:N, 1] = B.imag
-            H[N:, 0] = ((cp * v1) * E * L - A * D).imag
-            H[N:, 1] = ((cp * v0 + 1j * sp * v1) * E * L - B * D).imag
+            mL = 1.0 / (self._b_conj - complex(q1, q0))  # -conj(L) = 1 / -conj(Z)
+            Dc = complex(v1, v0) * mL  # -conj(D)
+            Hc = np.zeros((2 * N, 2), dtype=complex)
+            Hc[:N, 0] = mL
+            Hc[N:, 0] = Dc * mL  # conj(G)
+            Hc[N:, 1] = mL
+            return Z, Dc.imag, Hc.view(np.float64)
+        # Z = -i sp e^{iθ} - cp b, b = wy - i wx (MATH.md §2 unisphere)
+        H = np.zeros((2 * N, 4))
+        sp, cp = math.sin(q0), math.cos(q0)
+        E = complex(math.cos(q1), math.sin(q1))
+        Z = (-1j * sp) * E - cp * self._b
+        L = 1.0 / Z
+        A = ((-1j * cp) * E + sp * self._b) * L  # Z_φ / Z
+        B = (sp * E) * L  # Z_θ / Z
+        D = A * v0 + B * v1  # Ż / Z
+        # ∇²Z v = (-Z v0 + cp E v1, cp E v0 + i sp E v1)
+        H[:N, 0] = A.imag
+        H[:N, 1] = B.imag
+        H[N:, 0] = ((cp * v1) * E * L - A * D).imag
+        H[N:, 1] = ((cp * v0 + 1j * sp * v1) * E * L - B * D).imag
         H[N:, 2:] = H[:N, :2]
         return Z, D.imag, H
 
@@ -454,9 +489,9 @@ class IcrEKF:
         x = self._x
         P = self._P
         Z, rate_pred, H = self._model(x)
-        y = np.empty(2 * N)
-        y[:N] = kin.wrap_axis(z[:N] - np.arctan2(Z.imag, Z.real))
-        y[N:] = z[N:] - rate_pred
+        y = z - np.concatenate([np.arctan2(Z.imag, Z.real), rate_pred])
+        ya = y[:N]  # angle innovations, folded in place by pi (as wrap_axis)
+        ya -= np.rint(ya * _INV_PI) * math.pi
         ok = np.isfinite(y)
         if active is not None:
             active = np.asarray(active, dtype=bool)
@@ -482,7 +517,7 @@ class IcrEKF:
             self.nis = math.nan
             return x.copy()
         HtW = H.T * w  # (4, 2N)
-        P_post = np.linalg.solve(self._eye4 + P @ (HtW @ H), P)  # (P⁻¹ + HᵀWH)⁻¹
+        P_post = _solve(self._eye4 + P @ (HtW @ H), P)  # (P⁻¹ + HᵀWH)⁻¹
         K = P_post @ HtW  # = P Hᵀ S⁻¹
         dx = K @ y
         IKH = self._eye4 - K @ H
@@ -626,24 +661,54 @@ class FaultDetector:
         self.window = window
         self.false_alarm = false_alarm
         self.min_active = min_active
-        self.buffer = np.full((window, n_wheels), np.nan)
+        # The window, one row per period in ring order, on Python floats (a few
+        # wheels): normalized squared residuals with 0 where a sample is missing, and
+        # which samples are present. Sums run over the rows in order, as numpy's
+        # nansum over axis 0 of the (window, N) buffer does.
+        self._values = [[0.0] * n_wheels for _ in range(window)]
+        self._present = [[False] * n_wheels for _ in range(window)]
         self.k = 0
         self.reason = ""
         self._quantiles = {m: chi2_quantile(1.0 - false_alarm, m) for m in range(1, window + 1)}
+        # Gate by sample count; no sample gives an infinite gate.
+        self._limit = [math.inf] + [self._quantiles[m] for m in range(1, window + 1)]
+        self._limit_min = min(self._limit[max(window // 2, 1) :])
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """The window, (window, N): ``(r / sigma)²`` per period and wheel, NaN if missing."""
+        return np.where(np.array(self._present), np.array(self._values), np.nan)
 
     def update(self, residual: np.ndarray, active: np.ndarray) -> int | None:
         """Add one period's residuals (rad, NaN where missing); return a wheel or None."""
-        r = kin.wrap_axis(np.where(np.isfinite(residual), residual, 0.0))
-        r = np.where(np.isfinite(residual) & active, r, np.nan)
-        self.buffer[self.k % self.window] = r * r / self.sigma2
+        sigma2 = self.sigma2
+        active = np.asarray(active, dtype=bool).tolist()
+        values, present = [], []
+        for r, a in zip(np.asarray(residual, dtype=float).tolist(), active, strict=True):
+            if math.isfinite(r):
+                r = r - math.pi * math.floor(r / math.pi + 0.5)  # wrap_axis
+                values.append(r * r / sigma2 if a else 0.0)
+                present.append(a)
+            else:
+                values.append(0.0)
+                present.append(False)
+        row = self.k % self.window
+        self._values[row] = values
+        self._present[row] = present
         self.k += 1
-        if self.k < self.window or np.count_nonzero(active) <= self.min_active:
+        if self.k < self.window or sum(active) <= self.min_active:
             return None
-        counts = np.sum(np.isfinite(self.buffer), axis=0)
-        stats = np.nansum(self.buffer, axis=0)
-        limit = np.array([self._quantiles.get(int(c), np.inf) for c in counts])
-        exceed = np.where(active & (counts >= self.window // 2), stats / limit, 0.0)
-        worst = int(np.argmax(exceed))
+        stats = [_sum_rows(column) for column in zip(*self._values, strict=True)]
+        # No wheel can pass a gate below the smallest one (window // 2 samples).
+        if max(stats) <= self._limit_min:
+            return None
+        counts = [sum(column) for column in zip(*self._present, strict=True)]
+        half = self.window // 2
+        exceed = [
+            s / self._limit[c] if a and c >= half else 0.0
+            for s, c, a in zip(stats, counts, active, strict=True)
+        ]
+        worst = max(range(len(exceed)), key=exceed.__getitem__)  # the first largest
         if exceed[worst] <= 1.0:
             return None
         rms = math.degrees(math.sqrt(stats[worst] * self.sigma2 / counts[worst]))
@@ -652,6 +717,17 @@ class FaultDetector:
             f"{int(counts[worst])} periods (gate {math.degrees(math.sqrt(self.sigma2)):.2f}° "
             "per sample)"
         )
-        self.buffer[:] = np.nan
+        N = len(stats)
+        self._values = [[0.0] * N for _ in range(self.window)]
+        self._present = [[False] * N for _ in range(self.window)]
         self.k = 0
         return worst
+
+
+def _sum_rows(column) -> float:
+    """``column[0] + column[1] + ...`` in that order (numpy's sum over axis 0)."""
+    it = iter(column)
+    total = next(it)
+    for v in it:
+        total = total + v
+    return total

@@ -15,7 +15,6 @@ wheel steering-axis positions in metres, body frame (x forward, y left).
 from __future__ import annotations
 
 import math
-from itertools import combinations
 
 import numpy as np
 
@@ -26,6 +25,11 @@ UNISPHERE = "unisphere"
 CHARTS = (CARTESIAN, UNISPHERE)
 
 HALF_PI = 0.5 * math.pi
+
+#: Most wheels handled by per-wheel float loops (faster than numpy for so few).
+#: Only arithmetic goes there: numpy's arctan2 rounds differently from math.atan2
+#: on contiguous arrays (it is vectorised), so angles always come from numpy.
+_SMALL = 64
 
 
 def chart_for_mode(mode: str) -> str:
@@ -98,19 +102,30 @@ def n_to_xy(n: np.ndarray, eps: float = 1e-12) -> tuple[float | None, float | No
         ``|n_z|`` below ``eps * |n|`` counts as infinity.
     """
     n = np.asarray(n, dtype=float)
-    if abs(n[2]) <= eps * np.linalg.norm(n):
+    x, y, z = n.tolist()
+    if abs(z) <= eps * vector_norm(n):
         return None, None
-    return float(n[0] / n[2]), float(n[1] / n[2])
+    return x / z, y / z
 
 
 def canonical_n(n: np.ndarray) -> np.ndarray:
     """Normalise ``n`` and pick the sign with ``n_z > 0`` (or the first non-zero > 0)."""
     n = np.asarray(n, dtype=float)
-    n = n / np.linalg.norm(n)
-    for c in (n[2], n[1], n[0]):
+    n = n / vector_norm(n)
+    x, y, z = n.tolist()
+    for c in (z, y, x):
         if abs(c) > 1e-15:
             return n if c > 0 else -n
     return n
+
+
+def vector_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a 1-D float array, bit for bit, without its overhead.
+
+    ``np.linalg.norm`` is ``sqrt(v.dot(v))`` for a vector; a plain sum of squares
+    can differ in the last bit (``dot`` may fuse multiply and add).
+    """
+    return math.sqrt(v.dot(v))
 
 
 def n_from_q(q: np.ndarray, chart: str) -> np.ndarray:
@@ -128,7 +143,7 @@ def n_from_q(q: np.ndarray, chart: str) -> np.ndarray:
     """
     if chart == CARTESIAN:
         v = np.array([q[0], q[1], 1.0], dtype=float)
-        return v / np.linalg.norm(v)
+        return v / vector_norm(v)
     if chart == UNISPHERE:
         phi, theta = float(q[0]), float(q[1])
         sp = math.sin(phi)
@@ -218,6 +233,17 @@ def axis_terms(positions: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.nda
 def angles_from_UW(U: np.ndarray, W: np.ndarray) -> np.ndarray:
     """``s = -arctan(U / W)`` folded to ``(-pi/2, pi/2]``; ``W = 0`` gives ``±pi/2``."""
     s = np.arctan2(-U, W)
+    if s.ndim == 1 and s.shape[0] <= _SMALL:
+        # The same fold on floats: cheaper than four array operations for a few wheels.
+        # (arctan2 itself stays numpy's, which rounds unlike math.atan2.)
+        out = []
+        for v in s.tolist():
+            if v > HALF_PI:
+                v = v - math.pi
+            if v <= -HALF_PI:
+                v = v + math.pi
+            out.append(v)
+        return np.array(out)
     s = np.where(s > HALF_PI, s - math.pi, s)
     return np.where(s <= -HALF_PI, s + math.pi, s)
 
@@ -294,8 +320,75 @@ def steering_angles(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndar
     ndarray, shape (N,)
         rad, in ``(-pi/2, pi/2]``.
     """
-    U, W = _chart_terms(positions, np.asarray(q, dtype=float), chart)[:2]
+    U, W = chart_axis_terms(positions, float(q[0]), float(q[1]), chart)
     return angles_from_UW(U, W)
+
+
+def chart_axis_terms(
+    positions: np.ndarray, q0: float, q1: float, chart: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``U`` and ``W`` (MATH.md §1) of every wheel at the chart point ``(q0, q1)``.
+
+    The cheap part of ``_chart_terms``, without gradients.
+
+    Returns
+    -------
+    U, W : ndarray, shape (N,)
+    """
+    if chart == CARTESIAN:
+        return q0 - positions[:, 0], q1 - positions[:, 1]
+    if chart != UNISPHERE:
+        raise ValueError(f"unknown chart {chart!r}")
+    sp, cp = math.sin(q0), math.cos(q0)
+    return math.cos(q1) * sp - positions[:, 0] * cp, math.sin(q1) * sp - positions[:, 1] * cp
+
+
+def chart_terms_batch(positions: np.ndarray, qs: np.ndarray, chart: str):
+    """``U``, ``W`` and their gradients at K chart points at once (MATH.md §1-3).
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    qs : (K, 2) ndarray
+        Chart points, m (cartesian) or rad (unisphere).
+    chart : str
+
+    Returns
+    -------
+    U, W : ndarray, shape (K, N)
+    grad : tuple ``(dU0, dU1, dW0, dW1)`` or None
+        The chart gradients ``∇U = (dU0, dU1)`` and ``∇W = (dW0, dW1)``, each
+        broadcastable to (K, N); None for the cartesian chart, where ``∇U = (1, 0)``
+        and ``∇W = (0, 1)``.
+    """
+    wx, wy = positions[:, 0], positions[:, 1]
+    if chart == CARTESIAN:
+        return qs[:, 0:1] - wx, qs[:, 1:2] - wy, None
+    if chart != UNISPHERE:
+        raise ValueError(f"unknown chart {chart!r}")
+    phi, theta = qs[:, 0:1], qs[:, 1:2]
+    sp, cp = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    ctsp, stsp = ct * sp, st * sp
+    U = ctsp - wx * cp
+    W = stsp - wy * cp
+    return U, W, (ct * cp + wx * sp, -stsp, st * cp + wy * sp, ctsp)
+
+
+def jacobian_batch(U: np.ndarray, W: np.ndarray, grad) -> tuple[np.ndarray, np.ndarray]:
+    """Both columns of ``J = ds/dq`` (eq. 3) from ``chart_terms_batch`` output.
+
+    Returns
+    -------
+    J0, J1 : ndarray, shape (K, N)
+        ``∂s/∂q0`` and ``∂s/∂q1``, rad per chart unit.
+    """
+    r2 = U * U + W * W
+    if grad is None:  # cartesian: J = (-W, U) / r2
+        return -W / r2, U / r2
+    dU0, dU1, dW0, dW1 = grad
+    return (U * dW0 - W * dU0) / r2, (U * dW1 - W * dU1) / r2
 
 
 def jacobian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
@@ -308,9 +401,13 @@ def jacobian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
     ndarray, shape (N, 2)
         rad per chart unit (rad/m or rad/rad).
     """
-    U, W, dU, dW, _, _ = _chart_terms(positions, np.asarray(q, dtype=float), chart)
-    r2 = U * U + W * W
-    return (U[:, None] * dW - W[:, None] * dU) / r2[:, None]
+    q = np.asarray(q, dtype=float)
+    U, W, grad = chart_terms_batch(positions, q.reshape(1, 2), chart)
+    J0, J1 = jacobian_batch(U[0], W[0], None if grad is None else [c[0] for c in grad])
+    J = np.empty((positions.shape[0], 2))
+    J[:, 0] = J0
+    J[:, 1] = J1
+    return J
 
 
 def jacobian_and_second_order(
@@ -334,6 +431,25 @@ def jacobian_and_second_order(
     g : ndarray, shape (N,)
         rad/s^2.
     """
+    if chart == CARTESIAN:
+        # ∇U = (1, 0), ∇W = (0, 1): J = (-W, U) / r2, U̇ = v0, Ẇ = v1, no Hessians.
+        # (The same floating-point operations as the general formulas below.)
+        q0, q1 = float(q[0]), float(q[1])
+        v0, v1 = float(qdot[0]), float(qdot[1])
+        if positions.shape[0] <= _SMALL:
+            rows, g = [], []
+            for wx, wy in positions.tolist():
+                U, W = q0 - wx, q1 - wy
+                r2 = U * U + W * W
+                rows.append((-W / r2, U / r2))
+                g.append(-2.0 * (U * v1 - W * v0) * (U * v0 + W * v1) / (r2 * r2))
+            return np.array(rows), np.array(g)
+        U, W = q0 - positions[:, 0], q1 - positions[:, 1]
+        r2 = U * U + W * W
+        J = np.empty((positions.shape[0], 2))
+        J[:, 0] = -W / r2
+        J[:, 1] = U / r2
+        return J, -2.0 * (U * v1 - W * v0) * (U * v0 + W * v1) / (r2 * r2)
     q = np.asarray(q, dtype=float)
     v = np.asarray(qdot, dtype=float)
     U, W, dU, dW, hU, hW = _chart_terms(positions, q, chart)
@@ -342,11 +458,9 @@ def jacobian_and_second_order(
     Udot = dU @ v
     Wdot = dW @ v
     g = -2.0 * (U * Wdot - W * Udot) * (U * Udot + W * Wdot) / (r2 * r2)
-    if hU is not None:
-        vhU = np.einsum("a,iab,b->i", v, hU, v)
-        vhW = np.einsum("a,iab,b->i", v, hW, v)
-        g = g + (U * vhW - W * vhU) / r2
-    return J, g
+    vhU = np.einsum("a,iab,b->i", v, hU, v)
+    vhW = np.einsum("a,iab,b->i", v, hW, v)
+    return J, g + (U * vhW - W * vhU) / r2
 
 
 def second_order(positions: np.ndarray, q: np.ndarray, qdot: np.ndarray, chart: str):
@@ -470,25 +584,43 @@ def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray)
 # ---------------------------------------------------------------------------
 
 
-def _homogeneous_angle_gradient(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """``∂s_i/∂n`` for an unnormalised homogeneous ``n``, shape (N, 3)."""
-    U, W = axis_terms(positions, n)
-    r2 = U * U + W * W
-    grad = np.empty((positions.shape[0], 3))
-    # ∂U/∂n = (1, 0, -wx), ∂W/∂n = (0, 1, -wy)
-    grad[:, 0] = -W
-    grad[:, 1] = U
-    grad[:, 2] = -U * positions[:, 1] + W * positions[:, 0]
-    return grad / r2[:, None]
-
-
 def _tangent_basis(n: np.ndarray) -> np.ndarray:
-    """Two unit vectors orthogonal to ``n`` and to each other, shape (3, 2)."""
-    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
-    e1 = np.cross(n, helper)
+    """Two unit vectors orthogonal to ``n`` and to each other, shape (3, 2).
+
+    ``e1 = n × e_k / |n × e_k|`` (``e_k`` the axis of the smallest ``|n_k|``) and
+    ``e2 = n × e1``, with the cross products written out (``np.cross`` costs ~20 µs on
+    3-vectors) but otherwise the same floating-point operations.
+    """
+    nx, ny, nz = (float(c) for c in n)
+    ax, ay, az = abs(nx), abs(ny), abs(nz)
+    if ax <= ay and ax <= az:
+        e1 = np.array([0.0, nz, -ny])  # n × (1, 0, 0)
+    elif ay <= az:
+        e1 = np.array([-nz, 0.0, nx])  # n × (0, 1, 0)
+    else:
+        e1 = np.array([ny, -nx, 0.0])  # n × (0, 0, 1)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    a, b, c = (float(x) for x in e1)
+    e2 = np.array([ny * c - nz * b, nz * a - nx * c, nx * b - ny * a])
     return np.stack([e1, e2], axis=1)
+
+
+def _tangent_pair(nx: float, ny: float, nz: float):
+    """``_tangent_basis`` on scalars: ``e1 = n × e_k / |n × e_k|`` and ``e2 = n × e1``.
+
+    ``e_k`` is the coordinate axis along the smallest ``|n_k|`` (the first on ties).
+    The cross products are written out: ``np.cross`` costs ~20 µs on 3-vectors.
+    """
+    ax, ay, az = abs(nx), abs(ny), abs(nz)
+    if ax <= ay and ax <= az:
+        a, b, c = 0.0, nz, -ny  # n × (1, 0, 0)
+    elif ay <= az:
+        a, b, c = -nz, 0.0, nx  # n × (0, 1, 0)
+    else:
+        a, b, c = ny, -nx, 0.0  # n × (0, 0, 1)
+    norm = math.sqrt(a * a + b * b + c * c)
+    a, b, c = a / norm, b / norm, c / norm
+    return (a, b, c), (ny * c - nz * b, nz * a - nx * c, nx * b - ny * a)
 
 
 def axis_intersections(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -500,19 +632,22 @@ def axis_intersections(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (M, 3)
-        Unit vectors, one per pair with a defined intersection.
+        Unit vectors, one per pair with a defined intersection, pairs in
+        lexicographic order.
     """
     N = positions.shape[0]
-    points = np.column_stack([positions, np.ones(N)])
-    dirs = np.column_stack([-np.sin(angles), np.cos(angles), np.zeros(N)])
-    lines = np.cross(points, dirs)
-    out = []
-    for i, j in combinations(range(N), 2):
-        p = np.cross(lines[i], lines[j])
-        norm = np.linalg.norm(p)
-        if norm > 1e-12:
-            out.append(p / norm)
-    return np.array(out).reshape(-1, 3)
+    wx, wy = positions[:, 0], positions[:, 1]
+    c, s = np.cos(angles), np.sin(angles)
+    # (wx, wy, 1) × (-s, c, 0), written out.
+    lx, ly, lz = -c, -s, wx * c + wy * s
+    i, j = np.triu_indices(N, k=1)
+    p = np.empty((i.size, 3))
+    p[:, 0] = ly[i] * lz[j] - lz[i] * ly[j]
+    p[:, 1] = lz[i] * lx[j] - lx[i] * lz[j]
+    p[:, 2] = lx[i] * ly[j] - ly[i] * lx[j]
+    norm = np.sqrt([row.dot(row) for row in p])  # np.linalg.norm of each row
+    ok = norm > 1e-12
+    return p[ok] / norm[ok, None]
 
 
 def initial_icr(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -527,18 +662,82 @@ def initial_icr(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (3,)
-        Unit homogeneous ICR.
+        Unit homogeneous ICR (the first candidate among equals).
     """
     candidates = axis_intersections(positions, angles)
     if candidates.shape[0] == 0:
         raise ValueError("no two wheel axes intersect; cannot initialise the ICR")
-    best, best_var = candidates[0], math.inf
-    for n in candidates:
-        dev = wrap_axis(steering_angles_from_n(positions, n) - angles)
-        var = float(np.mean(dev * dev))
-        if var < best_var:
-            best, best_var = n, var
-    return best
+    # One (M, N) evaluation for all candidates.
+    U = candidates[:, 0:1] - positions[:, 0] * candidates[:, 2:3]
+    W = candidates[:, 1:2] - positions[:, 1] * candidates[:, 2:3]
+    dev = wrap_axis(angles_from_UW(U, W) - angles)
+    var = np.mean(dev * dev, axis=1)
+    return candidates[int(np.argmin(var))]
+
+
+def _wrapped_residual(Z: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``wrap(s_i(n) - s_i)`` from ``Z_i = W_i - i U_i`` (MATH.md §1 and §9).
+
+    ``arg Z`` is the steering angle up to a multiple of pi, which the wrap removes.
+    """
+    a = np.arctan2(Z.imag, Z.real) - angles
+    return a - math.pi * np.floor(a / math.pi + 0.5)
+
+
+def _fit(
+    positions: np.ndarray, angles: np.ndarray, n: np.ndarray, iterations: int, tol: float
+) -> tuple[tuple[float, float, float], float]:
+    """Levenberg-Marquardt core of ``fit_icr``: unit ``n`` (any sign) and its cost.
+
+    The angle residuals and their derivatives along the tangent plane use
+    ``Z_i = W_i - i U_i = (n_y - i n_x) - n_z b_i`` with ``b_i = wy_i - i wx_i``, so
+    that ``s_i = arg Z_i`` and ``∂s_i/∂n · e = Im((e_y - i e_x - e_z b_i) / Z_i)``.
+    The iteration (damping, acceptance, stopping) is that of ``fit_icr``; only the
+    rounding differs. ``cost = Σ_i wrap(s_i(n) - s_i)²`` at the returned ``n``.
+    """
+    b = positions[:, 1] - 1j * positions[:, 0]
+    nx, ny, nz = (float(c) for c in n)
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / norm, ny / norm, nz / norm
+    Z = complex(ny, -nx) - nz * b
+    r = _wrapped_residual(Z, angles)
+    cost = float(r @ r)
+    mu = 1e-6
+    for _ in range(iterations):
+        (e1x, e1y, e1z), (e2x, e2y, e2z) = _tangent_pair(nx, ny, nz)
+        # A = ∂s/∂n · [e1, e2], shape (N, 2)
+        dZ = np.array([complex(e1y, -e1x), complex(e2y, -e2x)]) - b[:, None] * np.array([e1z, e2z])
+        A = (dZ / Z[:, None]).imag
+        H = A.T @ A
+        grad = A.T @ r
+        h00, h01, h11 = float(H[0, 0]), float(H[0, 1]), float(H[1, 1])
+        g0, g1 = float(grad[0]), float(grad[1])
+        trace = h00 + h11 + 1e-12
+        improved = False
+        for _ in range(8):
+            # step = -(H + mu trace I)^-1 grad, 2×2 in closed form
+            d = mu * trace
+            a00, a11 = h00 + d, h11 + d
+            det = a00 * a11 - h01 * h01
+            s0 = -(a11 * g0 - h01 * g1) / det
+            s1 = -(a00 * g1 - h01 * g0) / det
+            cx = nx + e1x * s0 + e2x * s1
+            cy = ny + e1y * s0 + e2y * s1
+            cz = nz + e1z * s0 + e2z * s1
+            norm = math.sqrt(cx * cx + cy * cy + cz * cz)
+            cx, cy, cz = cx / norm, cy / norm, cz / norm
+            Zc = complex(cy, -cx) - cz * b
+            rc = _wrapped_residual(Zc, angles)
+            cc = float(rc @ rc)
+            if cc <= cost:
+                nx, ny, nz, Z, r, cost = cx, cy, cz, Zc, rc, cc
+                mu = max(mu * 0.3, 1e-12)
+                improved = True
+                break
+            mu *= 10.0
+        if not improved or math.sqrt(s0 * s0 + s1 * s1) < tol:
+            break
+    return (nx, ny, nz), cost
 
 
 def fit_icr(
@@ -575,23 +774,37 @@ def fit_icr(
     angles = np.asarray(angles, dtype=float)
     n = initial_icr(positions, angles) if n0 is None else np.asarray(n0, float)
     n = n / np.linalg.norm(n)
-    r = wrap_axis(steering_angles_from_n(positions, n) - angles)
+    wx, wy = positions[:, 0], positions[:, 1]
+
+    def residual(m: np.ndarray):
+        # wrap_axis(steering_angles_from_n(positions, m) - angles), and U, W
+        U = m[0] - wx * m[2]
+        W = m[1] - wy * m[2]
+        a = angles_from_UW(U, W) - angles
+        return a - math.pi * np.floor(a / math.pi + 0.5), U, W
+
+    r, U, W = residual(n)
     cost = float(r @ r)
     mu = 1e-6
     for _ in range(iterations):
         B = _tangent_basis(n)
-        A = _homogeneous_angle_gradient(positions, n) @ B  # (N, 2)
+        A = _angle_gradient_from_UW(positions, U, W) @ B  # (N, 2)
         H = A.T @ A
         grad = A.T @ r
+        trace = H[0, 0] + H[1, 1]
         improved = False
         for _ in range(8):
-            step = -np.linalg.solve(H + mu * (np.trace(H) + 1e-12) * np.eye(2), grad)
+            damped = H.copy()  # H + mu (trace H + 1e-12) I
+            d = mu * (trace + 1e-12)
+            damped[0, 0] += d
+            damped[1, 1] += d
+            step = -_solve_vector(damped, grad)
             cand = n + B @ step
             cand /= np.linalg.norm(cand)
-            rc = wrap_axis(steering_angles_from_n(positions, cand) - angles)
+            rc, Uc, Wc = residual(cand)
             cc = float(rc @ rc)
             if cc <= cost:
-                n, r, cost = cand, rc, cc
+                n, r, cost, U, W = cand, rc, cc, Uc, Wc
                 mu = max(mu * 0.3, 1e-12)
                 improved = True
                 break
@@ -601,13 +814,75 @@ def fit_icr(
     return canonical_n(n)
 
 
+try:  # the LAPACK gufunc behind np.linalg.solve(a, b) for a vector b, without checks
+    from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
+
+    def _solve_vector(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``np.linalg.solve(a, b)`` for a regular (2, 2) ``a`` and a vector ``b``."""
+        return _gufunc_solve1(a, b, signature="dd->d")
+
+except ImportError:  # pragma: no cover - a numpy without the private module
+    _solve_vector = np.linalg.solve
+
+
+def _angle_gradient_from_UW(positions: np.ndarray, U: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``_homogeneous_angle_gradient`` from ``U`` and ``W`` already at hand, (N, 3)."""
+    r2 = U * U + W * W
+    grad = np.empty((positions.shape[0], 3))
+    grad[:, 0] = -W
+    grad[:, 1] = U
+    grad[:, 2] = -U * positions[:, 1] + W * positions[:, 0]
+    return grad / r2[:, None]
+
+
+def _homogeneous_angle_gradient(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``∂s_i/∂n`` for an unnormalised homogeneous ``n``, shape (N, 3)."""
+    U, W = axis_terms(positions, n)
+    r2 = U * U + W * W
+    grad = np.empty((positions.shape[0], 3))
+    # ∂U/∂n = (1, 0, -wx), ∂W/∂n = (0, 1, -wy)
+    grad[:, 0] = -W
+    grad[:, 1] = U
+    grad[:, 2] = -U * positions[:, 1] + W * positions[:, 0]
+    return grad / r2[:, None]
+
+
+def fit_icr_rmse(
+    positions: np.ndarray,
+    angles: np.ndarray,
+    n0: np.ndarray | None = None,
+    iterations: int = 20,
+    tol: float = 1e-12,
+) -> tuple[np.ndarray, float]:
+    """A fast ``fit_icr`` and the steering RMSE at the fitted ICR (MATH.md §9).
+
+    The same Levenberg-Marquardt iteration, several times cheaper: the residuals and
+    tangent-plane derivatives come from ``Z_i = W_i - i U_i`` (see ``_fit``), the 2×2
+    steps are solved in closed form and ``np.cross`` is written out. The two agree
+    to rounding (about 1e-12 rad once converged), not bit for bit, so this is for
+    outputs, not for the EKF's initialization inside the control loop. The RMSE
+    comes from the fit's own last residuals.
+
+    Returns
+    -------
+    n : ndarray, shape (3,)
+        Unit homogeneous ICR, canonical sign.
+    rmse : float
+        ``sqrt(mean_i wrap(s_i(n) - s_i)²)``, rad.
+    """
+    angles = np.asarray(angles, dtype=float)
+    n = initial_icr(positions, angles) if n0 is None else n0
+    (nx, ny, nz), cost = _fit(positions, angles, n, iterations, tol)
+    return canonical_n(np.array([nx, ny, nz])), math.sqrt(cost / angles.shape[0])
+
+
 def steering_rmse(positions: np.ndarray, angles: np.ndarray, n: np.ndarray) -> float:
     """Steering RMSE of ``angles`` against the ICR ``n`` (MATH.md §9, paper Fig. 9).
 
     ``sqrt(mean_i wrap(s_i(n) - s_i)²)``, rad.
     """
     dev = wrap_axis(steering_angles_from_n(positions, n) - np.asarray(angles, float))
-    return float(np.sqrt(np.mean(dev * dev)))
+    return math.sqrt(float(dev @ dev) / dev.shape[0])
 
 
 def sphere_distance(n1: np.ndarray, n2: np.ndarray) -> float:
@@ -616,6 +891,11 @@ def sphere_distance(n1: np.ndarray, n2: np.ndarray) -> float:
     ``atan2(|a × b|, |a · b|)`` stays accurate for small angles, where ``acos`` of a
     dot product near 1 loses half the digits.
     """
-    a = np.asarray(n1, float) / np.linalg.norm(n1)
-    b = np.asarray(n2, float) / np.linalg.norm(n2)
-    return math.atan2(float(np.linalg.norm(np.cross(a, b))), abs(float(a @ b)))
+    ax, ay, az = (float(c) for c in n1)
+    bx, by, bz = (float(c) for c in n2)
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    nb = math.sqrt(bx * bx + by * by + bz * bz)
+    ax, ay, az = ax / na, ay / na, az / na
+    bx, by, bz = bx / nb, by / nb, bz / nb
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), abs(ax * bx + ay * by + az * bz))

@@ -22,15 +22,19 @@ import io
 import json
 import math
 import os
+import struct
 import warnings
+from collections import defaultdict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Message, Metadata
+from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -404,6 +408,104 @@ def _check_str_dict(what: str, d: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, then Message fields
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel_id, sequence, log_time, publish_time
+
+
+def _message_adder(writer: Writer):
+    """``writer.add_message``, or an equivalent that writes the same bytes faster.
+
+    mcap's ``Writer.add_message`` builds a ``Message`` record object and writes it
+    field by field, about 6 µs a message, several times what the message itself
+    costs. The equivalent below does the same bookkeeping (statistics, chunk times,
+    message index) on the writer's own state and packs the record in one
+    ``struct.pack``; the file is byte for byte the same. It relies on the internals
+    of mcap 1.6, so it is used only when those are there and a sample record packs
+    exactly as mcap's own ``Message.write`` writes it; otherwise the public method.
+    """
+    stats = getattr(writer, "_Writer__statistics", None)
+    chunk = getattr(writer, "_Writer__chunk_builder", None)
+    finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+    records = getattr(chunk, "record_writer", None)
+    stat_fields = ("message_count", "message_start_time", "message_end_time")
+    chunk_fields = ("num_messages", "message_start_time", "message_end_time")
+    if (
+        finalize is None
+        or not isinstance(getattr(records, "_buffer", None), io.BytesIO)
+        or not all(hasattr(stats, a) for a in stat_fields)
+        or not isinstance(getattr(stats, "channel_message_counts", None), defaultdict)
+        or not all(hasattr(chunk, a) for a in chunk_fields)
+        or not isinstance(getattr(chunk, "message_indices", None), dict)
+        or not _MESSAGE_LAYOUT_OK
+    ):
+        return writer.add_message  # pragma: no cover - another mcap version
+    pack = _MESSAGE_HEADER.pack
+    counts = stats.channel_message_counts
+    indices = chunk.message_indices
+
+    def add(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int):
+        # Writer.add_message: the statistics
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        else:
+            stats.message_start_time = min(log_time, stats.message_start_time)
+        stats.message_end_time = max(log_time, stats.message_end_time)
+        counts[channel_id] += 1
+        stats.message_count += 1
+        # ChunkBuilder.add_message: chunk times, message index, the record
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_time
+        else:
+            chunk.message_start_time = min(chunk.message_start_time, log_time)
+        chunk.message_end_time = max(chunk.message_end_time, log_time)
+        index = indices.get(channel_id)
+        if not index:
+            index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        buffer = records._buffer  # a new one after every finished chunk
+        index.records.append((log_time, buffer.tell()))
+        chunk.num_messages += 1
+        size = _MESSAGE_FIXED + len(data)
+        buffer.write(pack(_MESSAGE_OPCODE, size, channel_id, sequence, log_time, publish_time))
+        buffer.write(data)
+        finalize()
+
+    return add
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's ``MessageIndex`` record, its entries packed in one ``struct.pack``."""
+
+    def write(self, stream) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
+def _message_layout_ok() -> bool:
+    """Whether mcap writes a Message record as ``_MESSAGE_HEADER`` + data."""
+    try:
+        from mcap.data_stream import RecordBuilder
+
+        builder = RecordBuilder()
+        Message(channel_id=3, log_time=7, data=b"{}", publish_time=11, sequence=5).write(builder)
+        expected = _MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + 2, 3, 5, 7, 11) + b"{}"
+        if builder.end() != expected:
+            return False
+        entries = [(7, 0), (9, 31), (2**40, 2**33)]
+        MessageIndex(channel_id=4, records=entries).write(builder)
+        _MessageIndex(channel_id=4, records=entries).write(builder)
+        both = builder.end()
+        return both[: len(both) // 2] == both[len(both) // 2 :]
+    except Exception:  # pragma: no cover - another mcap version
+        return False
+
+
+_MESSAGE_LAYOUT_OK = _message_layout_ok()
+
+
 # --------------------------------------------------------------------------- writer
 
 
@@ -438,6 +540,7 @@ class LogWriter:
     -----
     The MCAP writer is always finished (``finish()``), whether the log is closed,
     kept or deleted. Messages are JSON (see :func:`encode_message`), uncompressed.
+    Callers that already hold a message's JSON bytes use :meth:`write_encoded`.
     """
 
     def __init__(
@@ -462,6 +565,7 @@ class LogWriter:
         self._seq: dict[int, int] = {}
         self._next_flush_t = -_INF
         self._closed = False
+        self._add = None  # set below: how a message record is added
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.part_path, "wb")  # closed in _finish
@@ -471,6 +575,7 @@ class LogWriter:
                 chunk_size=_DEFAULT_CHUNK_SIZE if _CHUNK_FLUSH else _FALLBACK_CHUNK_SIZE,
                 compression=CompressionType.NONE,
             )
+            self._add = _message_adder(self._writer)
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(RUN_METADATA_NAME, run_meta)
             for name, data in atts:
@@ -570,10 +675,43 @@ class LogWriter:
             data = encode_message(msg)
         except (TypeError, ValueError) as e:
             raise TypeError(f"{topic}: cannot encode message at t={t}: {e}") from e
+        self._write_data(channel_id, t, data)
+
+    def write_encoded(self, topic: str, t: float, data: bytes) -> None:
+        """Log one message that is already encoded.
+
+        The same as :meth:`write` with ``data == encode_message(msg)``: ``data`` must
+        be the compact JSON that :func:`encode_message` makes (the recorder's fast
+        path builds it directly; see ``recording``).
+
+        Parameters
+        ----------
+        topic : str
+            Topic; must be in :data:`SCHEMAS` or registered with :meth:`register`.
+        t : float
+            Simulated time, s, >= 0.
+        data : bytes
+            The message's JSON.
+
+        Raises
+        ------
+        ValueError
+            Unknown topic, non-finite or negative ``t``, or a closed writer.
+        """
+        channel_id = self._channels.get(topic)
+        if channel_id is None:
+            channel_id = self._open_channel(topic)
+        elif self._closed:
+            self._check_open()
+        if not 0.0 <= t < _INF:
+            raise ValueError(f"{topic}: time must be finite and >= 0, got {t!r}")
+        self._write_data(channel_id, t, data)
+
+    def _write_data(self, channel_id: int, t: float, data: bytes) -> None:
         ns = round(t * 1e9)
         seq = self._seq[channel_id] + 1
         self._seq[channel_id] = seq
-        self._writer.add_message(channel_id, ns, data, ns, seq)
+        self._add(channel_id, ns, data, ns, seq)
         if t >= self._next_flush_t:
             self._flush()
             self._next_flush_t = t + self.flush_every_s

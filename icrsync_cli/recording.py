@@ -3,6 +3,12 @@
 This is the edge between the pure core (``simulation.StepRecord``) and the MCAP log
 (``logio.LogWriter``). The topic and field names are the log contract documented in
 the README; other tools read logs by them.
+
+About 20 messages a period are logged. When the sink is a ``LogWriter``'s ``write``,
+the recorders build each frequent message's JSON text directly and hand it to
+``LogWriter.write_encoded``: the same bytes that ``logio.encode_message`` makes of
+the message dict (keys in the same order, floats as ``repr``, non-finite numbers as
+``null``), in a fraction of the time. Any other sink gets the dicts.
 """
 
 from __future__ import annotations
@@ -112,6 +118,47 @@ def _vec(a: np.ndarray) -> list:
     return a.tolist()
 
 
+# ---------------------------------------------------------------------------
+# JSON text of message parts, exactly as logio.encode_message writes them
+# ---------------------------------------------------------------------------
+
+_float_repr = float.__repr__
+_JSON_BOOL = {True: "true", False: "false"}
+
+
+def _encoded_writer(write: Callable) -> Callable[[str, float, bytes], None] | None:
+    """``LogWriter.write_encoded`` when ``write`` is a ``LogWriter.write``, else None.
+
+    Duck-typed: this module does not import ``logio`` (and so ``mcap``).
+    """
+    owner = getattr(write, "__self__", None)
+    encoded = getattr(owner, "write_encoded", None)
+    if encoded is not None and getattr(owner, "write", None) == write:
+        return encoded
+    return None
+
+
+def _jnum(x: float) -> str:
+    """A float (or None) as JSON; non-finite as ``null``."""
+    if x is None or not math.isfinite(x):
+        return "null"
+    return _float_repr(x)
+
+
+def _jfloats(values: list[float]) -> str:
+    """A list of floats as JSON; non-finite entries as ``null``."""
+    text = ",".join(map(_float_repr, values))
+    if "n" in text:  # "nan" or "inf": finite reprs have no letter n
+        text = ",".join(_jnum(v) for v in values)
+    return "[" + text + "]"
+
+
+def _jicr(n: np.ndarray) -> str:
+    """``_icr_fields(n)`` as JSON members: ``"x":..,"y":..,"n":[..]``."""
+    x, y = _xy(n)
+    return f'"x":{_jnum(x)},"y":{_jnum(y)},"n":{_jfloats(kin.canonical_n(n).tolist())}'
+
+
 class MessageRecorder:
     """Sink for ``simulate``: writes each period's messages through ``write``.
 
@@ -138,10 +185,82 @@ class MessageRecorder:
         self.sequence = sequence
         self.names = list(names)
         self.extra = extra or []
+        self._encoded = _encoded_writer(write)
+        self._target: tuple[np.ndarray, str] | None = None  # last /icr/target members
 
     def __call__(self, rec: StepRecord) -> None:
+        if self._encoded is None:
+            self._write_dicts(rec)
+        else:
+            self._write_encoded(rec)
+        for produce in self.extra:
+            produce(rec, self.write)
+
+    def _write_encoded(self, rec: StepRecord) -> None:
+        """The messages of ``_write_dicts`` as JSON text (see the module docstring)."""
         w = self.write
+        raw = self._encoded
         t, te = rec.t, rec.t_end
+        self._events(rec, w)
+        jt = '{"t":' + _jnum(t)
+        jte = '{"t":' + _jnum(te)
+        angle, rate = _jfloats(rec.measured_angle.tolist()), _jfloats(rec.measured_rate.tolist())
+        raw("/steering/measured", t, f'{jt},"angle":{angle},"rate":{rate}}}'.encode())
+        rate, angle = _jfloats(rec.command_rate.tolist()), _jfloats(rec.command_angle.tolist())
+        raw("/steering/command", t, f'{jt},"rate":{rate},"angle":{angle}}}'.encode())
+        target = self._target
+        if target is None or target[0] is not rec.target_n:
+            target = self._target = (rec.target_n, _jicr(rec.target_n))
+        raw("/icr/target", t, f"{jt},{target[1]}}}".encode())
+        raw("/drive/command", t, f'{jt},"speed":{_jfloats(rec.drive_speed.tolist())}}}'.encode())
+        active = ",".join([_JSON_BOOL[a] for a in rec.active.tolist()])
+        raw("/wheels/active", t, f'{jt},"active":[{active}]}}'.encode())
+        saturated, infeasible = _JSON_BOOL[bool(rec.saturated)], _JSON_BOOL[bool(rec.infeasible)]
+        raw(
+            "/controller/status",
+            t,
+            f'{jt},"saturated":{saturated},"infeasible":{infeasible}}}'.encode(),
+        )
+        angle, rate = _jfloats(rec.actual_angle.tolist()), _jfloats(rec.actual_rate.tolist())
+        raw("/steering/actual", te, f'{jte},"angle":{angle},"rate":{rate}}}'.encode())
+        if rec.plan is not None:
+            p = rec.plan
+            raw(
+                "/icr/plan",
+                te,
+                (
+                    f'{jte},{_jicr(p.n)},"chart":{json.dumps(p.chart)},'
+                    f'"q":{_jfloats(p.q.tolist())},"qdot":{_jfloats(p.qdot.tolist())}}}'
+                ).encode(),
+            )
+        if rec.estimate is not None:
+            e = rec.estimate
+            cov = ",".join([_jfloats(row) for row in rec.estimate_cov.tolist()])
+            raw(
+                "/icr/estimate",
+                t,
+                (
+                    f'{jt},{_jicr(e.n)},"chart":{json.dumps(e.chart)},'
+                    f'"q":{_jfloats(e.q.tolist())},"qdot":{_jfloats(e.qdot.tolist())},'
+                    f'"cov":[{cov}]}}'
+                ).encode(),
+            )
+        for wheel, reason in rec.detections:
+            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
+        n = _jfloats(kin.canonical_n(rec.fit_n).tolist())
+        raw("/sync", te, f'{jte},"n":{n},"rmse":{_jnum(rec.rmse)}}}'.encode())
+        lateral, longitudinal = _jfloats(rec.lateral.tolist()), _jfloats(rec.longitudinal.tolist())
+        raw(
+            "/contact/forces",
+            te,
+            f'{jte},"lateral":{lateral},"longitudinal":{longitudinal}}}'.encode(),
+        )
+        vx, vy, wz = (_jnum(v) for v in rec.twist.tolist())
+        raw("/rover/twist", te, f'{jte},"vx":{vx},"vy":{vy},"wz":{wz}}}'.encode())
+        x, y, yaw = (_jnum(v) for v in rec.pose.tolist())
+        raw("/rover/pose", te, f'{jte},"x":{x},"y":{y},"yaw":{yaw}}}'.encode())
+
+    def _events(self, rec: StepRecord, w: Callable) -> None:
         for index in rec.events:
             ev = self.sequence.events[index]
             n = kin.icr_to_n(ev.icr)
@@ -150,6 +269,12 @@ class MessageRecorder:
                 ev.t,
                 {"t": ev.t, **_icr_fields(n), "speed": ev.speed, "mode": self.sequence.mode},
             )
+
+    def _write_dicts(self, rec: StepRecord) -> None:
+        """Every message of one period, as dicts through ``write``."""
+        w = self.write
+        t, te = rec.t, rec.t_end
+        self._events(rec, w)
         w(
             "/steering/measured",
             t,
@@ -188,9 +313,18 @@ class MessageRecorder:
             )
         if rec.estimate is not None:
             e = rec.estimate
-            w("/icr/estimate", t, {"t": t, **_icr_fields(e.n), "chart": e.chart,
-                                   "q": _vec(e.q), "qdot": _vec(e.qdot),
-                                   "cov": _vec(rec.estimate_cov)})
+            w(
+                "/icr/estimate",
+                t,
+                {
+                    "t": t,
+                    **_icr_fields(e.n),
+                    "chart": e.chart,
+                    "q": _vec(e.q),
+                    "qdot": _vec(e.qdot),
+                    "cov": _vec(rec.estimate_cov),
+                },
+            )
         for wheel, reason in rec.detections:
             w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
         w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse})
@@ -203,8 +337,6 @@ class MessageRecorder:
         w("/rover/twist", te, {"t": te, "vx": vx, "vy": vy, "wz": wz})
         x, y, yaw = rec.pose.tolist()
         w("/rover/pose", te, {"t": te, "x": x, "y": y, "yaw": yaw})
-        for produce in self.extra:
-            produce(rec, w)
 
 
 class FoxgloveChannels:
@@ -228,6 +360,17 @@ class FoxgloveChannels:
         self.period = 1.0 / scene_hz if scene_hz > 0 else math.inf
         self.next_scene_t = 0.0
         self.path = foxglove.PathThinner(max_poses=max_path_poses)
+        self._write: Callable | None = None  # the last sink, and its write_encoded
+        self._encoded: Callable | None = None
+        self._pose_json: dict[tuple[float, float, float, float], str] = {}
+        # The fixed JSON of every /tf message: up to the timestamp, and from the
+        # frame ids to the rotation's z (foxglove.frame_transforms, field order kept).
+        self._tf_parts: list[str] | None = None
+        if len(set(self.names)) == len(self.names) and all(self.names):
+            self._tf_parts = [_tf_middle(foxglove.ODOM_FRAME, foxglove.BASE_FRAME, None, None)] + [
+                _tf_middle(foxglove.BASE_FRAME, foxglove.wheel_frame(name), x, y)
+                for name, (x, y) in zip(self.names, self.positions.tolist(), strict=True)
+            ]
 
     def register(self, writer) -> None:
         foxglove.register_topics(writer)
@@ -235,8 +378,23 @@ class FoxgloveChannels:
     def __call__(self, rec: StepRecord, write) -> None:
         te = rec.t_end
         pose = rec.pose.tolist()
-        for tf in foxglove.frame_transforms(te, pose, self.names, self.positions, rec.actual_angle):
-            write(foxglove.TF_TOPIC, te, tf)
+        if write is not self._write:
+            self._write, self._encoded = write, _encoded_writer(write)
+        angles = rec.actual_angle.tolist()
+        if (
+            self._encoded is not None
+            and self._tf_parts is not None
+            and len(angles) == len(self.names)
+            and 0.0 <= te < math.inf
+            and all(math.isfinite(v) for v in pose)
+            and all(math.isfinite(v) for v in angles)
+        ):
+            self._write_tf(te, pose, angles)
+        else:
+            for tf in foxglove.frame_transforms(
+                te, pose, self.names, self.positions, rec.actual_angle
+            ):
+                write(foxglove.TF_TOPIC, te, tf)
         self.path.add(te, *pose)
         if te + 1e-9 >= self.next_scene_t:
             self.next_scene_t = te + self.period
@@ -245,4 +403,59 @@ class FoxgloveChannels:
                 te,
                 foxglove.scene_update(te, self.names, self.positions, rec.actual_angle, rec.fit_n),
             )
-            write(foxglove.PATH_TOPIC, te, self.path.message(te))
+            if self._encoded is not None:
+                self._write_path(te)
+            else:
+                write(foxglove.PATH_TOPIC, te, self.path.message(te))
+
+    def _write_path(self, te: float) -> None:
+        """``PathThinner.message`` as JSON text; each kept pose is encoded once."""
+        cache = self._pose_json
+        fresh = {}
+        texts = []
+        for pose in self.path.poses():
+            text = cache.get(pose)
+            if text is None:
+                _t, x, y, yaw = pose
+                text = f'{{"position":{{"x":{_float_repr(x)},"y":{_float_repr(y)},"z":0.0}},'
+                text += '"orientation":' + _jrotation(yaw)  # closes the pose too
+            fresh[pose] = text
+            texts.append(text)
+        self._pose_json = fresh  # only the poses still kept
+        sec, nsec = divmod(round(te * 1e9), 1_000_000_000)  # foxglove.time_stamp
+        data = (
+            f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},'
+            f'"frame_id":{json.dumps(foxglove.ODOM_FRAME)},"poses":[{",".join(texts)}]}}'
+        )
+        self._encoded(foxglove.PATH_TOPIC, te, data.encode())
+
+    def _write_tf(self, te: float, pose: list[float], angles: list[float]) -> None:
+        """``foxglove.frame_transforms`` as JSON text, one message per frame."""
+        sec, nsec = divmod(round(te * 1e9), 1_000_000_000)  # foxglove.time_stamp
+        head = f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},'
+        parts = self._tf_parts
+        raw = self._encoded
+        x, y, yaw = pose
+        translation = f'{{"x":{_float_repr(x)},"y":{_float_repr(y)},"z":0.0}},'
+        raw(foxglove.TF_TOPIC, te, (head + parts[0] % translation + _jrotation(yaw)).encode())
+        for part, s in zip(parts[1:], angles, strict=True):
+            raw(foxglove.TF_TOPIC, te, (head + part + _jrotation(s)).encode())
+
+
+def _tf_middle(parent: str, child: str, x: float | None, y: float | None) -> str:
+    """The frame ids and translation of a /tf message as JSON (``%s`` for a translation
+    that changes, i.e. ``x`` None), ending where the rotation starts."""
+    if x is None:
+        translation = "%s"
+    else:
+        translation = f'{{"x":{_float_repr(float(x))},"y":{_float_repr(float(y))},"z":0.0}},'
+    return (
+        f'"parent_frame_id":{json.dumps(parent)},"child_frame_id":{json.dumps(child)},'
+        f'"translation":{translation}"rotation":'
+    )
+
+
+def _jrotation(yaw: float) -> str:
+    """``foxglove.yaw_quaternion(yaw)`` as JSON, closing the /tf message."""
+    h = 0.5 * float(yaw)
+    return f'{{"x":0.0,"y":0.0,"z":{_float_repr(math.sin(h))},"w":{_float_repr(math.cos(h))}}}}}'

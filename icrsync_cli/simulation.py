@@ -20,9 +20,17 @@ from .actuators import (
     rest_to_rest_time,
     step_actuators,
 )
-from .contact import drive_speeds_from_icr, icr_scale, integrate_pose, solve_contact
+from .contact import (
+    _drive_speeds,
+    _icr_scale,
+    _integrate_pose,
+    _rms_radius,
+    _solve_contact,
+    drive_speeds_from_icr,
+    solve_contact,
+)
 from .controllers import ChartState, Controller, Measurement, Target
-from .model import FAULT_BLOCKED, FAULT_DROPOUT, FAULT_SLOW, Rover, Sequence
+from .model import ACKERMANN, FAULT_BLOCKED, FAULT_DROPOUT, FAULT_SLOW, POINT_TURN, Rover, Sequence
 
 ARRIVAL_ANGLE = math.radians(0.5)
 ARRIVAL_RATE = 0.005
@@ -134,19 +142,36 @@ def fault_effects(rover: Rover, t: float) -> tuple[np.ndarray, np.ndarray]:
     sensed : (N,) ndarray of bool
         False inside a dropout window.
     """
-    N = rover.n_wheels
-    mobility = np.ones(N)
-    sensed = np.ones(N, dtype=bool)
-    index = {name: i for i, name in enumerate(rover.wheel_names)}
-    for fault in rover.faults:
-        i = index[fault.wheel]
-        if fault.kind == FAULT_BLOCKED and t >= fault.t:
-            mobility[i] = 0.0
-        elif fault.kind == FAULT_SLOW and t >= fault.t:
-            mobility[i] = min(mobility[i], fault.rate_scale)
-        elif fault.kind == FAULT_DROPOUT and fault.t <= t < fault.until:
-            sensed[i] = False
-    return mobility, sensed
+    return _FaultSchedule(rover)(t)
+
+
+class _FaultSchedule:
+    """``fault_effects`` with the wheel lookup done once; returns shared arrays.
+
+    With no fault active the same two arrays come back every time, so callers must
+    not modify them.
+    """
+
+    def __init__(self, rover: Rover) -> None:
+        N = rover.n_wheels
+        index = {name: i for i, name in enumerate(rover.wheel_names)}
+        self.faults = [(index[f.wheel], f) for f in rover.faults]
+        self.healthy = np.ones(N), np.ones(N, dtype=bool)
+        self.N = N
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        if not self.faults:
+            return self.healthy
+        mobility = np.ones(self.N)
+        sensed = np.ones(self.N, dtype=bool)
+        for i, fault in self.faults:
+            if fault.kind == FAULT_BLOCKED and t >= fault.t:
+                mobility[i] = 0.0
+            elif fault.kind == FAULT_SLOW and t >= fault.t:
+                mobility[i] = min(mobility[i], fault.rate_scale)
+            elif fault.kind == FAULT_DROPOUT and fault.t <= t < fault.until:
+                sensed[i] = False
+        return mobility, sensed
 
 
 def simulate(
@@ -201,6 +226,15 @@ def simulate(
     pose = np.zeros(3)
     deactivations: list[dict] = []
     active = np.ones(N, dtype=bool)
+    faults = _FaultSchedule(rover)
+    # The contact model, checked once here instead of every period (solve_contact).
+    params = rover.contact
+    c_lat = float(params.lateral_stiffness)
+    c_long = float(params.longitudinal_stiffness)
+    rr = float(params.rolling_resistance)
+    if not all(math.isfinite(v) and v >= 0.0 for v in (c_lat, c_long, rr)):
+        solve_contact(P, state.angle, np.zeros(N), params)  # raises the ValueError
+    length = _rms_radius(P)
     for k in range(periods):
         if should_stop is not None and should_stop():
             break
@@ -215,36 +249,53 @@ def simulate(
             fired.append(next_event)
             next_event += 1
 
-        mobility, sensed = fault_effects(rover, t)
+        mobility, sensed = faults(t)
         measured_angle = state.angle + noise.angle_noise * rng.standard_normal(N)
         measured_rate = state.rate + noise.rate_noise * rng.standard_normal(N)
-        measured_angle = np.where(sensed, measured_angle, np.nan)
-        measured_rate = np.where(sensed, measured_rate, np.nan)
+        all_sensed = sensed.all()
+        if not all_sensed:
+            measured_angle = np.where(sensed, measured_angle, np.nan)
+            measured_rate = np.where(sensed, measured_rate, np.nan)
         measurement = Measurement(t, measured_angle, measured_rate)
         command = controller.step(measurement)
 
         icr = command.icr
         k_scale = _safe_scale(icr, target.speed, sequence.mode)
-        steer_for_drive = np.where(
-            np.isfinite(measured_angle), measured_angle, kin.steering_angles_from_n(P, icr)
-        )
-        drive = drive_speeds_from_icr(P, steer_for_drive, icr, k_scale)
+        steer_for_drive = measured_angle
+        if not (all_sensed and np.isfinite(measured_angle).all()):
+            steer_for_drive = np.where(
+                np.isfinite(measured_angle), measured_angle, kin.steering_angles_from_n(P, icr)
+            )
+        drive = _drive_speeds_checked(P, steer_for_drive, icr, k_scale)
 
         active = np.ones(N, dtype=bool) if command.active is None else command.active
         infeasible_cmd = command_infeasible(command.rate, state.profile_rate, limits, T)
-        saturated = bool(np.any(infeasible_cmd & active))
+        saturated = bool((infeasible_cmd & active).any())
         new_state = step_actuators(state, command.rate, limits, T, mobility=mobility)
         # A faulty mechanism's abrupt stop is the fault's, not the controller's.
         healthy = (mobility == 1.0) & active
         metrics.add_motion(state, new_state, healthy)
         state = new_state
         # The drive speeds act on the wheels as they stand after the steering move.
-        contact = solve_contact(P, state.angle, drive, rover.contact)
-        pose = integrate_pose(pose, contact.twist, T)
-        metrics.add_contact(contact.lateral, contact.drive_effort)
+        if np.isfinite(state.angle).all() and np.isfinite(drive).all():
+            twist, _, lateral, longitudinal, effort = _solve_contact(
+                P, state.angle, drive, c_lat, c_long, rr, length
+            )
+            for a in (twist, lateral, longitudinal):
+                a.setflags(write=False)
+        else:  # solve_contact raises the ValueError
+            result = solve_contact(P, state.angle, drive, params)
+            twist, lateral = result.twist, result.lateral
+            longitudinal, effort = result.longitudinal, result.drive_effort
+        pose = np.array(_integrate_pose(*pose.tolist(), *twist.tolist(), T))
+        metrics.add_contact(lateral, effort)
 
-        fit_n = kin.fit_icr(P[active], state.angle[active], n0=fit_n, iterations=8)
-        rmse = kin.steering_rmse(P[active], state.angle[active], fit_n)
+        # The fast fit: it agrees with fit_icr to ~1e-12 rad, which no metric
+        # resolves, and nothing here feeds back into the control loop.
+        if active.all():
+            fit_n, rmse = kin.fit_icr_rmse(P, state.angle, fit_n, iterations=8)
+        else:
+            fit_n, rmse = kin.fit_icr_rmse(P[active], state.angle[active], fit_n, iterations=8)
         if command.estimate is not None:
             metrics.add_estimate(kin.sphere_distance(command.estimate.n, fit_n))
         for wheel, _ in command.detections:
@@ -274,9 +325,9 @@ def simulate(
             infeasible=command.infeasible,
             active=active,
             events=tuple(fired),
-            lateral=contact.lateral,
-            longitudinal=contact.longitudinal,
-            twist=contact.twist,
+            lateral=lateral,
+            longitudinal=longitudinal,
+            twist=twist,
             pose=pose,
             estimate=command.estimate,
             estimate_cov=command.estimate_cov,
@@ -316,12 +367,31 @@ def _safe_scale(n: np.ndarray, speed: float, mode: str) -> float:
 
     The centre does not translate about an Ackermann ICR at the centre, and a
     point-turn ICR at infinity has no yaw rate; a fitted or planned ICR can pass
-    there for a period, and the rover then simply does not drive.
+    there for a period, and the rover then simply does not drive. (So is an input
+    ``icr_scale`` rejects: a non-finite ``n`` or speed, or an unknown mode.)
     """
+    nv = np.asarray(n, dtype=float)
+    speed = float(speed)
+    if (
+        nv.shape != (3,)
+        or not math.isfinite(speed)
+        or mode not in (ACKERMANN, POINT_TURN)
+        or not all(math.isfinite(c) for c in nv.tolist())
+    ):
+        return 0.0
     try:
-        return icr_scale(n, speed, mode)
+        return _icr_scale(nv, speed, mode)
     except ValueError:
         return 0.0
+
+
+def _drive_speeds_checked(P: np.ndarray, steer: np.ndarray, n: np.ndarray, k: float):
+    """``drive_speeds_from_icr``, its checks reduced to what can fail here."""
+    nv = np.asarray(n, dtype=float)
+    if nv.shape == (3,) and np.isfinite(nv).all() and np.isfinite(steer).all():
+        nx, ny, nz = nv.tolist()
+        return _drive_speeds(P, steer, nx, ny, nz, float(k))
+    return drive_speeds_from_icr(P, steer, n, k)  # raises the ValueError
 
 
 def _arrived(state: ActuatorState, goal: np.ndarray, active: np.ndarray) -> bool:
@@ -353,11 +423,14 @@ class _Metrics:
         self.estimate_count = 0
 
     def add_motion(self, before: ActuatorState, after: ActuatorState, healthy) -> None:
-        if not np.any(healthy):
+        if healthy.all():
+            rate, previous = after.rate, before.rate
+        elif healthy.any():
+            rate, previous = after.rate[healthy], before.rate[healthy]
+        else:
             return
-        self.rate_peak = max(self.rate_peak, float(np.max(np.abs(after.rate[healthy]))))
-        accel = np.abs(after.rate[healthy] - before.rate[healthy]) / self.T
-        self.accel_peak = max(self.accel_peak, float(np.max(accel)))
+        self.rate_peak = max(self.rate_peak, float(np.abs(rate).max()))
+        self.accel_peak = max(self.accel_peak, float((np.abs(rate - previous) / self.T).max()))
 
     def add_estimate(self, distance: float) -> None:
         self.estimate_sum += distance
