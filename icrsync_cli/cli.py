@@ -285,15 +285,24 @@ def _controller_options(controller: str, saturation: str | None, fault_detection
     help="Seeds per cell; the table shows mean ± standard deviation.",
 )
 @click.option("--no-figures", is_flag=True, help="Skip the comparison figures.")
+@click.option(
+    "--per-transition/--no-per-transition",
+    default=True,
+    show_default=True,
+    help="Also print arrival, lower bound, ratio, RMSE and clipped commands per "
+    "transition, controllers side by side.",
+)
 @click.pass_context
-def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_figures):
+def compare(
+    ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_figures, per_transition
+):
     """Run CONTROLLERS side by side and print a wider Table III.
 
     Example: icrsync compare sm nm
     """
     from .config import load_sequence, load_suite
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
-    from .reporting import comparison_cells, comparison_table
+    from .reporting import comparison_cells, comparison_table, transition_table
 
     sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
     loaded = []
@@ -335,6 +344,9 @@ def compare(ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_
             bar.update(1)
     cells = comparison_cells(results)
     click.echo(comparison_table(cells))
+    if per_transition:
+        click.echo("")
+        click.echo(transition_table(results))
     _write_text_atomic(
         out_dir / "summary.json",
         summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),

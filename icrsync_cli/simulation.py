@@ -115,7 +115,11 @@ class _Arrival:
     t: float
     target_angles: np.ndarray
     lower_bound_s: float
+    icr: tuple[float, float] = (0.0, 0.0)
     arrival_s: float | None = None
+    rmse_sum: float = 0.0
+    periods: int = 0
+    saturated: int = 0
 
 
 @dataclass
@@ -245,7 +249,9 @@ def simulate(
             target = event_target(ev.icr, ev.speed, ev.t)
             controller.set_target(target)
             goal = kin.steering_angles_from_n(P, target.n)
-            arrivals.append(_Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits)))
+            arrivals.append(
+                _Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits), ev.icr)
+            )
             fired.append(next_event)
             next_event += 1
 
@@ -304,6 +310,9 @@ def simulate(
         metrics.add_step(rmse, saturated, command.infeasible)
         if arrivals:
             arr = arrivals[-1]
+            arr.rmse_sum += rmse
+            arr.periods += 1
+            arr.saturated += int(saturated)
             if arr.arrival_s is None and _arrived(state, arr.target_angles, active):
                 arr.arrival_s = round(max(0.0, t_end - arr.t), 9)
 
@@ -353,13 +362,25 @@ def simulate(
         arrivals=[
             {
                 "t": a.t,
+                "target": _icr_text(a.icr),
                 "arrival_s": a.arrival_s,
                 "lower_bound_s": a.lower_bound_s,
+                # Over the event's window, until the next event.
+                "rmse_mean_deg": math.degrees(a.rmse_sum / a.periods) if a.periods else 0.0,
+                "commands_saturated": a.saturated,
             }
             for a in arrivals
         ],
     )
     return RunResult(summary=summary, periods=completed, records=records)
+
+
+def _icr_text(icr: tuple[float, float]) -> str:
+    return (
+        "("
+        + ", ".join("∞" if c == math.inf else "-∞" if c == -math.inf else f"{c:g}" for c in icr)
+        + ")"
+    )
 
 
 def _safe_scale(n: np.ndarray, speed: float, mode: str) -> float:
