@@ -8,7 +8,6 @@ current target and gets a ``Command`` back. Nothing here does I/O.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Protocol
@@ -17,8 +16,9 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import ramp_command
-from .estimation import DriveObserver, FaultDetector, IcrEKF, default_process_noise
+from .estimation import DriveObserver
 from .model import POINT_TURN, Rover
+from .tracking import IcrTracker
 
 SATURATION_POLYGON = "polygon"
 SATURATION_PAPER = "paper"
@@ -29,10 +29,6 @@ LOOKAHEAD_STEPS = (2, 4, 8, 12)
 
 #: Samples of the straight chart path used to measure each wheel's remaining travel.
 TRAVEL_SAMPLES = 9
-
-#: Mean NIS per degree of freedom above which a failing chi-square test counts as
-#: divergence.
-DIVERGENCE_NIS_RATIO = 4.0
 
 #: 1-sigma uncertainty of the steering angles right after homing, rad.
 HOMED_ANGLE_STD = 1e-4
@@ -418,9 +414,6 @@ class SMOptions:
         prediction is the controller's own plan, which the ramped drives follow
         exactly, so it is small: a large value lets sensor noise into the plan and
         asks the drives for accelerations they do not have.
-    divergence_threshold : float
-        Chi-square probability of the windowed NIS above which the filter counts
-        as diverged and is re-initialized (§III-B).
     """
 
     saturation: str = SATURATION_POLYGON
@@ -429,7 +422,6 @@ class SMOptions:
     estimator: bool = True
     fault_detection: bool = True
     process_accel_std: float = 0.002
-    divergence_threshold: float = 1.0 - 1e-9
 
 
 class SynchronizedController:
@@ -479,27 +471,15 @@ class SynchronizedController:
             noise.angle_noise**2,
             initial_variance=HOMED_ANGLE_STD**2,
         )
-        self.ekf = None
-        self.detector = None
-        self.reinitializations = 0
-        self._nis_ratio: deque[float] = deque(maxlen=5)
+        self.tracker = None
         if self.options.estimator:
-            # Eq. 9 meets the planned angle at the end of each period but not the
-            # planned rate: the ramp leaves a rate ripple of up to A_max T / 2 and an
-            # angle ripple of A_max T² / 8 inside the period. Below those the
-            # measurement model is not exact, so they floor R.
-            ripple_rate = 0.5 * self.limits.max_accel * self.T
-            ripple_angle = 0.125 * self.limits.max_accel * self.T**2
-            self.ekf = IcrEKF(
-                self.positions,
+            self.tracker = IcrTracker(
+                self.rover,
                 self.chart,
-                self.T,
-                max(noise.angle_noise, ripple_angle) ** 2,
-                max(noise.rate_noise, ripple_rate) ** 2,
-                default_process_noise(self.chart, self.T, self.options.process_accel_std),
+                self.options.process_accel_std,
+                self.options.fault_detection,
             )
-            if self.options.fault_detection:
-                self.detector = FaultDetector(self.rover.n_wheels, noise.angle_noise)
+            self.active = self.tracker.active
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -514,8 +494,8 @@ class SynchronizedController:
         estimate = cov = None
         path = None
         all_active = bool(self.active.all())
-        if self.ekf is not None:
-            estimate, cov, detections, path = self._estimate(measurement, all_active)
+        if self.tracker is not None:
+            estimate, cov, detections, path = self._estimate(measurement)
             state = estimate
             if detections:
                 all_active = bool(self.active.all())
@@ -545,9 +525,9 @@ class SynchronizedController:
             rate = np.where(self.active, rate, 0.0)
         self.observer.predict(rate)
         self.state = plan
-        if self.ekf is not None:
+        if self.tracker is not None:
             # The prediction is the controller's plan (paper §III-A).
-            self.ekf.predict(np.array([q_next[0], q_next[1], qd0, qd1]))
+            self.tracker.predict(np.array([q_next[0], q_next[1], qd0, qd1]))
         return Command(
             rate=rate,
             angle=planned if all_active else np.where(self.active, planned, np.nan),
@@ -560,74 +540,18 @@ class SynchronizedController:
             detections=detections,
         )
 
-    def _initialize(self, measurement: Measurement, usable: np.ndarray, near: np.ndarray) -> None:
-        """§III-B initialization, keeping the previous state if the data cannot give one.
+    def _estimate(self, measurement: Measurement):
+        """EKF update (or §III-B initialization) and fault detection (``IcrTracker``).
 
-        A fit that lands on a wheel or (in point turn) at infinity has no finite
-        chart state; the filter then carries on from its prediction.
+        Returns the estimate, its covariance, the detections and the ``_path_terms``
+        of the estimate (None before the filter is initialized).
         """
-        if np.count_nonzero(usable) < 2:
-            return
-        previous = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.initialized)
-        try:
-            x = self.ekf.initialize(measurement.angle, measurement.rate, usable, near=near)
-            ok = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(self.ekf.P)))
-        except (ValueError, np.linalg.LinAlgError):
-            ok = False
-        if not ok and previous[2]:
-            self.ekf.set_state(previous[0], previous[1])
-
-    def _estimate(self, measurement: Measurement, all_active: bool):
-        """EKF update (or §III-B initialization) and fault detection.
-
-        ``all_active`` is ``self.active.all()``. Returns the estimate, its covariance,
-        the detections and the ``_path_terms`` of the estimate (None when a detection
-        changed the estimate or the wheels).
-        """
-        ekf = self.ekf
-
-        def usable() -> np.ndarray:
-            return self.active & np.isfinite(measurement.angle) & np.isfinite(measurement.rate)
-
-        if not ekf.initialized:
-            self._initialize(measurement, usable(), self.state.q)
-        else:
-            ekf.update(
-                np.concatenate([measurement.angle, measurement.rate]),
-                None if all_active else self.active,
-            )
-            if ekf.dof:
-                self._nis_ratio.append(ekf.nis / ekf.dof)
-            # Diverged: the windowed NIS fails the chi-square test *and* is several
-            # times its expectation. The drives' own small corrections and the ramp
-            # ripple are not in the measurement model, so the test alone fires on a
-            # healthy filter, and every re-initialization jolts the plan. (The cheap
-            # tests come first; all three are side-effect free.)
-            window = self._nis_ratio
-            if (
-                len(window) == window.maxlen
-                and sum(window) / len(window) > DIVERGENCE_NIS_RATIO
-                and ekf.diverged(self.options.divergence_threshold)
-            ):
-                self.reinitializations += 1
-                self._nis_ratio.clear()
-                self._initialize(measurement, usable(), self.state.q)
-        if not ekf.initialized:
+        x, P, detections = self.tracker.update(measurement.angle, measurement.rate, self.state.q)
+        if x is None:
             return None, None, (), None
-        detections = ()
-        x = ekf._x
         path = self._path_terms(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-        if self.detector is not None:
-            # path[3][0] are the steering angles at the estimate, all wheels.
-            wheel = self.detector.update(measurement.angle - path[3][0], self.active)
-            if wheel is not None:
-                self.active[wheel] = False
-                detections = ((wheel, self.detector.reason),)
-                # Re-fit without the wheel, so its pull on the estimate goes at once.
-                self._initialize(measurement, usable() & self.active, ekf.q)
-                path = None
-        estimate = ChartState(self.chart, ekf.q, ekf.qdot)  # both are copies
-        return estimate, ekf.P, detections, path
+        estimate = ChartState(self.chart, x[:2].copy(), x[2:].copy())
+        return estimate, P, detections, path
 
     # -- internals ---------------------------------------------------------
     def _path_terms(self, q0: float, q1: float, v0: float, v1: float):

@@ -218,7 +218,7 @@ def main() -> None:
     add("")
 
     # --- transitions ---------------------------------------------------------------
-    trans = sorted((ROOT / "sequences").glob("transitions*.yaml"))
+    trans = sorted((ROOT / "sequences").glob("transitions_*.yaml"))
     if trans:
         add("## Transition benchmark")
         add("")

@@ -18,6 +18,8 @@ CORE = [
     "actuators",
     "contact",
     "simulation",
+    "tracking",
+    "optimal",
 ]
 FORBIDDEN_LIBRARIES = {"click", "yaml", "mcap", "matplotlib"}
 FORBIDDEN_PROJECT = {"config", "logio", "cli", "plotting", "recording", "experiment"}
