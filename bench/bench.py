@@ -117,8 +117,8 @@ def bench_steps(rover, sequence, repeats: int, warmup: int) -> dict:
     out: dict = {"wheels": rover.n_wheels}
     sm, meas, rec = _mid_transition(rover, sequence, "sm")
     out["sm_step"] = _stats_us(_time_on_copies(sm, lambda c: c.step(meas), repeats, warmup))
-    # Newer SM versions run their own IcrEKF inside step (SMOptions.estimator).
-    builtin = getattr(sm, "ekf", None) is not None
+    # SM runs its own IcrEKF (tracking.IcrTracker) inside step (SMOptions.estimator).
+    builtin = getattr(sm, "tracker", None) is not None
     out["sm_step"]["includes_builtin_ekf"] = builtin
     if dataclasses.is_dataclass(getattr(sm, "options", None)):
         out["sm_options"] = dataclasses.asdict(sm.options)
