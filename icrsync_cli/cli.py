@@ -122,6 +122,13 @@ def main(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
+_rover_option = click.option(
+    "--rover",
+    "rover_path",
+    type=click.Path(path_type=Path),
+    help="Rover file; overrides the sequence's `rover:` key.",
+)
+
 CONTROLLER_HELP = (
     "sm: the paper's synchronized method; nm: its naive baseline (eq. 15); "
     "to: time-optimal synchronized (beyond the paper)."
@@ -133,12 +140,7 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
 
 @main.command()
 @click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--rover",
-    "rover_path",
-    type=click.Path(path_type=Path),
-    help="Rover file; overrides the sequence's `rover:` key.",
-)
+@_rover_option
 @click.option(
     "--controller",
     type=click.Choice(CONTROLLER_NAMES),
@@ -478,12 +480,7 @@ def _parse_varies(ctx, param, values):
 
 @main.command()
 @click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--rover",
-    "rover_path",
-    type=click.Path(path_type=Path),
-    help="Rover file; overrides the sequence's `rover:` key.",
-)
+@_rover_option
 @click.option(
     "--controller",
     "controllers",

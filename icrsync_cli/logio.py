@@ -426,12 +426,14 @@ def _message_adder(writer: Writer):
     """
     stats = getattr(writer, "_Writer__statistics", None)
     chunk = getattr(writer, "_Writer__chunk_builder", None)
-    finalize = getattr(writer, "_Writer__maybe_finalize_chunk", None)
+    finalize = getattr(writer, "_Writer__finalize_chunk", None)
+    chunk_size = getattr(writer, "_Writer__chunk_size", None)
     records = getattr(chunk, "record_writer", None)
     stat_fields = ("message_count", "message_start_time", "message_end_time")
     chunk_fields = ("num_messages", "message_start_time", "message_end_time")
     if (
         finalize is None
+        or not isinstance(chunk_size, int)
         or not isinstance(getattr(records, "_buffer", None), io.BytesIO)
         or not all(hasattr(stats, a) for a in stat_fields)
         or not isinstance(getattr(stats, "channel_message_counts", None), defaultdict)
@@ -445,30 +447,31 @@ def _message_adder(writer: Writer):
     indices = chunk.message_indices
 
     def add(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int):
-        # Writer.add_message: the statistics
-        if stats.message_count == 0:
+        # Writer.add_message: the statistics (min/max written as comparisons)
+        if stats.message_count == 0 or log_time < stats.message_start_time:
             stats.message_start_time = log_time
-        else:
-            stats.message_start_time = min(log_time, stats.message_start_time)
-        stats.message_end_time = max(log_time, stats.message_end_time)
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
         counts[channel_id] += 1
         stats.message_count += 1
         # ChunkBuilder.add_message: chunk times, message index, the record
-        if chunk.num_messages == 0:
+        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
             chunk.message_start_time = log_time
-        else:
-            chunk.message_start_time = min(chunk.message_start_time, log_time)
-        chunk.message_end_time = max(chunk.message_end_time, log_time)
+        if log_time > chunk.message_end_time:
+            chunk.message_end_time = log_time
         index = indices.get(channel_id)
         if not index:
             index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
         buffer = records._buffer  # a new one after every finished chunk
-        index.records.append((log_time, buffer.tell()))
+        offset = buffer.tell()
+        index.records.append((log_time, offset))
         chunk.num_messages += 1
         size = _MESSAGE_FIXED + len(data)
         buffer.write(pack(_MESSAGE_OPCODE, size, channel_id, sequence, log_time, publish_time))
         buffer.write(data)
-        finalize()
+        # Writer.__maybe_finalize_chunk
+        if offset + 9 + size > chunk_size:
+            finalize()
 
     return add
 

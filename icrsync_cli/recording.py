@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from collections.abc import Callable
 
 import numpy as np
@@ -363,6 +364,7 @@ class FoxgloveChannels:
         self._write: Callable | None = None  # the last sink, and its write_encoded
         self._encoded: Callable | None = None
         self._pose_json: dict[tuple[float, float, float, float], str] = {}
+        self._scene = _SceneTemplate.build(self.names, self.positions)
         # The fixed JSON of every /tf message: up to the timestamp, and from the
         # frame ids to the rotation's z (foxglove.frame_transforms, field order kept).
         self._tf_parts: list[str] | None = None
@@ -381,14 +383,14 @@ class FoxgloveChannels:
         if write is not self._write:
             self._write, self._encoded = write, _encoded_writer(write)
         angles = rec.actual_angle.tolist()
-        if (
+        fast = (
             self._encoded is not None
-            and self._tf_parts is not None
             and len(angles) == len(self.names)
             and 0.0 <= te < math.inf
             and all(math.isfinite(v) for v in pose)
             and all(math.isfinite(v) for v in angles)
-        ):
+        )
+        if fast and self._tf_parts is not None:
             self._write_tf(te, pose, angles)
         else:
             for tf in foxglove.frame_transforms(
@@ -398,11 +400,13 @@ class FoxgloveChannels:
         self.path.add(te, *pose)
         if te + 1e-9 >= self.next_scene_t:
             self.next_scene_t = te + self.period
-            write(
-                foxglove.SCENE_TOPIC,
-                te,
-                foxglove.scene_update(te, self.names, self.positions, rec.actual_angle, rec.fit_n),
-            )
+            if fast and self._scene is not None:
+                self._encoded(foxglove.SCENE_TOPIC, te, self._scene.render(te, angles, rec.fit_n))
+            else:
+                scene = foxglove.scene_update(
+                    te, self.names, self.positions, rec.actual_angle, rec.fit_n
+                )
+                write(foxglove.SCENE_TOPIC, te, scene)
             if self._encoded is not None:
                 self._write_path(te)
             else:
@@ -440,6 +444,97 @@ class FoxgloveChannels:
         raw(foxglove.TF_TOPIC, te, (head + parts[0] % translation + _jrotation(yaw)).encode())
         for part, s in zip(parts[1:], angles, strict=True):
             raw(foxglove.TF_TOPIC, te, (head + part + _jrotation(s)).encode())
+
+
+class _SceneTemplate:
+    """``foxglove.scene_update`` (default drawing) as JSON text, from a template.
+
+    Only the timestamps, the wheel angles, the axis end points and the ICR change
+    from one scene to the next. The template is the JSON of a real scene with those
+    values replaced by markers, split at them; ``render`` fills them in with the
+    values ``scene_update`` would compute (its own ``icr_point`` and
+    ``_axis_segment``). ``build`` checks the result against ``scene_update`` and
+    gives None if they differ in any byte.
+    """
+
+    MARK = re.compile(r'"@@(\w+)@@"')
+
+    def __init__(self, names: list[str], positions: np.ndarray) -> None:
+        self.rows = [positions[i] for i in range(positions.shape[0])]
+        self.parts = {drawn: self._split(names, positions, drawn) for drawn in (True, False)}
+
+    @classmethod
+    def build(cls, names: list[str], positions: np.ndarray) -> _SceneTemplate | None:
+        try:
+            template = cls(names, positions)
+            samples = [
+                (0.0, [0.0] * len(names), np.array([0.0, 0.0, 1.0])),
+                (12.2, [0.1 * (i + 1) for i in range(len(names))], np.array([0.3, -0.2, 0.9])),
+                (7.0, [-0.05 * i for i in range(len(names))], np.array([1.0, 0.2, 0.0])),
+            ]
+            for t, angles, n in samples:
+                scene = foxglove.scene_update(t, names, positions, np.array(angles), n)
+                if template.render(t, angles, n) != _encode_json(scene):
+                    return None  # pragma: no cover - scene_update changed shape
+            return template
+        except Exception:  # pragma: no cover - names or positions scene_update rejects
+            return None
+
+    @classmethod
+    def _split(cls, names, positions, drawn: bool) -> list[str]:
+        n = np.array([0.0, 0.0, 1.0]) if drawn else np.array([1.0, 0.0, 0.0])
+        scene = foxglove.scene_update(0.0, names, positions, np.zeros(len(names)), n)
+        for deletion in scene["deletions"]:
+            deletion["timestamp"] = "@@T@@"
+        wheel = axis = 0
+        for entity in scene["entities"]:
+            entity["timestamp"] = "@@T@@"
+            if entity["id"].startswith("wheel/"):
+                entity["metadata"][1]["value"] = f"@@A{wheel}@@"
+                wheel += 1
+            elif entity["id"].startswith("axis/"):
+                entity["lines"][0]["points"] = f"@@P{axis}@@"
+                axis += 1
+            elif entity["id"] == "icr":
+                entity["metadata"] = [
+                    {"key": "x", "value": "@@IX@@"},
+                    {"key": "y", "value": "@@IY@@"},
+                ]
+                entity["spheres"][0]["pose"]["position"]["x"] = "@@X@@"
+                entity["spheres"][0]["pose"]["position"]["y"] = "@@Y@@"
+        return cls.MARK.split(_encode_json(scene).decode("ascii"))
+
+    def render(self, t: float, angles: list[float], icr_n: np.ndarray) -> bytes:
+        """The ``/scene`` message of ``foxglove.scene_update(t, .., angles, icr_n)``."""
+        stamp = foxglove.time_stamp(t)
+        icr = foxglove.icr_point(icr_n)
+        values = {"T": f'{{"sec":{stamp["sec"]},"nsec":{stamp["nsec"]}}}'}
+        for i, (row, a) in enumerate(zip(self.rows, angles, strict=True)):
+            values[f"A{i}"] = '"' + _float_repr(float(a)) + '"'
+            points = foxglove._axis_segment(row, float(a), icr, 5.0)
+            values[f"P{i}"] = (
+                "["
+                + ",".join(
+                    f'{{"x":{_float_repr(q["x"])},"y":{_float_repr(q["y"])},"z":'
+                    f"{_float_repr(q['z'])}}}"
+                    for q in points
+                )
+                + "]"
+            )
+        if icr is not None:
+            x, y = _float_repr(icr[0]), _float_repr(icr[1])
+            values.update(IX=f'"{x}"', IY=f'"{y}"', X=x, Y=y)
+        parts = self.parts[icr is not None]
+        text = [parts[0]]
+        for k in range(1, len(parts), 2):
+            text.append(values[parts[k]])
+            text.append(parts[k + 1])
+        return "".join(text).encode()
+
+
+def _encode_json(msg) -> bytes:
+    """JSON as ``logio.encode_message`` writes a finite message (compact, ASCII)."""
+    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode("ascii")
 
 
 def _tf_middle(parent: str, child: str, x: float | None, y: float | None) -> str:

@@ -187,15 +187,12 @@ def comparison_table(cells: list[dict]) -> str:
                 str(c["commands_saturated"]),
             )
         )
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
-    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
-    lines = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
-    lines += [fmt.format(*r) for r in rows]
-    lines.append(
+    return _table(
+        head,
+        rows,
         "* contact model output (MATH.md §10), not a hardware measurement; "
-        "± is the standard deviation over repeats"
+        "± is the standard deviation over repeats",
     )
-    return "\n".join(lines)
 
 
 def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
@@ -241,12 +238,19 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
                 )
     if not rows:
         return "no timed transitions"
+    return _table(
+        head,
+        rows,
+        "– : not reached before the next event (within 0.5° and slower than "
+        "0.005 rad/s); bound: MATH.md §11, from the state at the event",
+    )
+
+
+def _table(head: tuple[str, ...], rows: list[tuple[str, ...]], footnote: str) -> str:
+    """Left-aligned text columns with a rule under the header and a footnote."""
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
     lines = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     lines += [fmt.format(*r) for r in rows]
-    lines.append(
-        "– : not reached before the next event (within 0.5° and slower than "
-        "0.005 rad/s); bound: MATH.md §11, from the state at the event"
-    )
+    lines.append(footnote)
     return "\n".join(lines)
