@@ -63,7 +63,7 @@ class IcrTracker:
             rover.positions,
             chart,
             T,
-            max(noise.angle_noise, 0.125 * A * T * T) ** 2,
+            max(noise.angle_noise, 0.125 * A * T**2) ** 2,
             max(noise.rate_noise, 0.5 * A * T) ** 2,
             default_process_noise(chart, T, process_accel_std),
         )
