@@ -424,6 +424,31 @@ class SMOptions:
     process_accel_std: float = 0.002
 
 
+def loop_estimators(
+    rover: Rover,
+    chart: str,
+    initial_angles: np.ndarray,
+    estimator: bool,
+    process_accel_std: float,
+    fault_detection: bool,
+) -> tuple[DriveObserver, IcrTracker | None]:
+    """The drive observer and, optionally, the ICR tracker a closed-loop controller owns.
+
+    The run starts from the homed, aligned steering (the drives' own encoders after
+    homing), so the observer starts from ``initial_angles`` (N,) rad with a small
+    variance; the tracker is the EKF of paper §III with fault detection.
+    """
+    observer = DriveObserver(
+        initial_angles,
+        rover.steering,
+        rover.controller.T,
+        rover.sensors.angle_noise**2,
+        initial_variance=HOMED_ANGLE_STD**2,
+    )
+    tracker = IcrTracker(rover, chart, process_accel_std, fault_detection) if estimator else None
+    return observer, tracker
+
+
 class SynchronizedController:
     """The paper's synchronized method (SM): §II-A to §II-D.
 
@@ -461,24 +486,15 @@ class SynchronizedController:
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
         q = kin.q_from_n(target.n, self.chart)
         self.state = ChartState(self.chart, q, np.zeros(2))
-        noise = self.rover.sensors
-        # The run starts from the homed, aligned steering (the drives' own encoders
-        # after homing), so the observer starts from it with a small variance.
-        self.observer = DriveObserver(
+        self.observer, self.tracker = loop_estimators(
+            self.rover,
+            self.chart,
             initial_angles,
-            self.limits,
-            self.T,
-            noise.angle_noise**2,
-            initial_variance=HOMED_ANGLE_STD**2,
+            self.options.estimator,
+            self.options.process_accel_std,
+            self.options.fault_detection,
         )
-        self.tracker = None
-        if self.options.estimator:
-            self.tracker = IcrTracker(
-                self.rover,
-                self.chart,
-                self.options.process_accel_std,
-                self.options.fault_detection,
-            )
+        if self.tracker is not None:
             self.active = self.tracker.active
         self.set_target(target)
 

@@ -38,13 +38,9 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import ramp_command
-from .controllers import ChartState, Command, Measurement, Target
+from .controllers import ChartState, Command, Measurement, Target, loop_estimators
 from .estimation import DriveObserver
 from .model import Rover, SteeringLimits
-from .tracking import IcrTracker
-
-#: 1-sigma uncertainty of the steering angles right after homing, rad (as for SM).
-HOMED_ANGLE_STD = 1e-4
 
 #: Wheel rate below which an estimated ICR velocity counts as rest, rad/s.
 REST_RATE = 1e-6
@@ -1393,18 +1389,15 @@ class TimeOptimalController:
             except ValueError:
                 pass
         self.state = ChartState(self.chart, q, np.zeros(2))
-        R = self.rover.sensors.angle_noise**2
-        self.observer = DriveObserver(
-            initial_angles, self.limits, self.T, R, initial_variance=HOMED_ANGLE_STD**2
+        self.observer, self.tracker = loop_estimators(
+            self.rover,
+            self.chart,
+            initial_angles,
+            self.options.estimator,
+            self.options.process_accel_std,
+            self.options.fault_detection,
         )
-        self.tracker = None
-        if self.options.estimator:
-            self.tracker = IcrTracker(
-                self.rover,
-                self.chart,
-                self.options.process_accel_std,
-                self.options.fault_detection,
-            )
+        if self.tracker is not None:
             self.active = self.tracker.active
         self.plan = _hold_plan(self.chart, q)
         self._clock = 0.0

@@ -307,3 +307,24 @@ def test_run_log_opens_in_foxglove(ackermann_log, root):
         assert tf["translation"]["x"] == pytest.approx(w["x"])
         assert tf["translation"]["y"] == pytest.approx(w["y"])
         assert tf["translation"]["z"] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["run", "sequences/point_turn.yaml", "--seed", "-1"], "--seed"),
+        (["run", "sequences/point_turn.yaml", "--scene-hz", "nan"], "--scene-hz"),
+        (["plot", "missing.mcap"], "missing.mcap"),
+        (["sweep", "sequences/point_turn.yaml", "--runs", "1", "--vary", "foo=1:2"], "--vary"),
+        (["compare", "xx"], "xx"),
+    ],
+)
+def test_bad_options_are_one_line_with_exit_2(root, argv, needle):
+    """Numeric and choice options are bad input too: one line, exit 2, no usage dump."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "icrsync_cli", *argv], capture_output=True, text=True, cwd=root
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
