@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from icrsync_cli import __version__, config, sweep
-from icrsync_cli import kinematics as kin
-from icrsync_cli.controllers import Measurement, make_controller
-from icrsync_cli.recording import rover_to_dict
-from icrsync_cli.simulation import simulate
+from icrsync_cli import __version__, sweep
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.controllers import Measurement, make_controller
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.inputs import config
+from icrsync_cli.logs.recording import rover_to_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 POINT_TURN = ROOT / "sequences" / "point_turn.yaml"
@@ -132,7 +133,7 @@ def bench_steps(rover, sequence, repeats: int, warmup: int) -> dict:
                 _time_on_copies(sm0, lambda c: c.step(meas0), repeats, warmup)
             )
 
-    estimation = __import__("icrsync_cli.estimation", fromlist=["IcrEKF"])
+    estimation = __import__("icrsync_cli.core.estimation", fromlist=["IcrEKF"])
     if hasattr(estimation, "IcrEKF"):
         chart = kin.chart_for_mode(sequence.mode)
         T = rover.controller.T

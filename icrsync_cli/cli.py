@@ -66,7 +66,7 @@ def _fail(message: str) -> None:
 @contextmanager
 def _user_errors(ctx: click.Context):
     """Turn the project's own input errors into one line on stderr and exit 2."""
-    from .config import ConfigError
+    from .inputs.config import ConfigError
 
     try:
         yield
@@ -229,9 +229,9 @@ def run(
     Writes an MCAP log and prints a short metrics table. Stop it with Ctrl-C or
     SIGTERM: the log then holds every completed period.
     """
-    from .config import load_sequence
     from .experiment import NonFiniteError, RunRequest, default_log_path, execute, summary_json
-    from .reporting import run_table
+    from .inputs.config import load_sequence
+    from .report.reporting import run_table
 
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
@@ -327,9 +327,9 @@ def compare(
 
     Example: icrsync compare sm nm
     """
-    from .config import load_sequence, load_suite
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
-    from .reporting import comparison_cells, comparison_table, transition_table
+    from .inputs.config import load_sequence, load_suite
+    from .report.reporting import comparison_cells, comparison_table, transition_table
 
     sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
     loaded = []
@@ -379,7 +379,7 @@ def compare(
         summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),
     )
     if not no_figures and cells and not stop():
-        from .plotting import plot_comparison, plot_logs
+        from .report.plotting import plot_comparison, plot_logs
 
         written = plot_comparison(cells, out_dir)
         for name, paths in logs.items():
@@ -420,8 +420,8 @@ def plot(ctx, logs, out_dir, fmt):
     """
     import warnings
 
-    from .logio import LogError, LogTruncatedWarning
-    from .plotting import PlotError, plot_logs
+    from .logs.logio import LogError, LogTruncatedWarning
+    from .report.plotting import PlotError, plot_logs
 
     out_dir = out_dir or logs[0].with_name(logs[0].stem + "_figures")
     with warnings.catch_warnings(record=True) as caught:
@@ -445,7 +445,7 @@ def poles(kv, ka, rate_hz):
     """Show the closed-loop poles of the nested P-controller for gains KV and KA.
 
     The transfer function is the paper's eq. 8 (MATH.md §5)."""
-    from .controllers import closed_loop_poles
+    from .core.controllers import closed_loop_poles
 
     if not (kv > 0 and ka > 0 and rate_hz > 0):
         _fail("KV, KA and --rate-hz must be > 0")
@@ -467,7 +467,7 @@ def rerun(ctx, log, out):
     Exit status 0 when the new log is byte-identical to LOG, 1 when it differs.
     """
     from .experiment import execute, request_from_log
-    from .logio import LogError, read_log
+    from .logs.logio import LogError, read_log
 
     try:
         data = read_log(log)
@@ -572,7 +572,7 @@ def sweep(
     Example: icrsync sweep sequences/point_turn.yaml --runs 200 --workers 2
     --vary sensors.angle_noise=0:0.01
     """
-    from .config import load_sequence
+    from .inputs.config import load_sequence
     from .sweep import SweepError, execute_sweep, interval_table, plan_sweep, write_rows
 
     with _user_errors(ctx):

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import make_controller
-from .model import Rover, Sequence
-from .recording import FoxgloveChannels, MessageRecorder, run_metadata
-from .simulation import RunResult, simulate
+from .core.controllers import make_controller
+from .core.model import Rover, Sequence
+from .core.simulation import RunResult, simulate
+from .logs.recording import FoxgloveChannels, MessageRecorder, run_metadata
 
 
 class NonFiniteError(RuntimeError):
@@ -119,7 +119,7 @@ def execute(
     if request.out is None:
         result = run(None)
     else:
-        from .logio import LogWriter  # the core path without a log needs no mcap
+        from .logs.logio import LogWriter  # the core path without a log needs no mcap
 
         meta = run_metadata(rover, sequence, request.controller, request.seed, request.options)
         meta["scene_hz"] = repr(float(request.scene_hz))
@@ -169,9 +169,9 @@ def request_from_log(data, source: str, out: Path | None) -> RunRequest:
     config.ConfigError
         When the metadata is missing or does not validate.
     """
-    from .config import ConfigError, rover_from_dict, sequence_from_dict
-    from .logio import RUN_METADATA_NAME
-    from .recording import decode_infinities
+    from .inputs.config import ConfigError, rover_from_dict, sequence_from_dict
+    from .logs.logio import RUN_METADATA_NAME
+    from .logs.recording import decode_infinities
 
     meta = data.metadata.get(RUN_METADATA_NAME)
     if meta is None:

@@ -42,12 +42,12 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .config import ConfigError, rover_from_dict
-from .controllers import CONTROLLERS
+from .core.controllers import CONTROLLERS
+from .core.model import Rover, Sequence
 from .experiment import NonFiniteError, RunRequest, execute
-from .model import Rover, Sequence
-from .recording import rover_to_dict
-from .reporting import arrival_ratios, unreached
+from .inputs.config import ConfigError, rover_from_dict
+from .logs.recording import rover_to_dict
+from .report.reporting import arrival_ratios, unreached
 
 __all__ = [
     "METRIC_COLUMNS",

@@ -24,12 +24,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from icrsync_cli.config import load_sequence  # noqa: E402
-from icrsync_cli.controllers import CONTROLLERS  # noqa: E402
+from icrsync_cli.core.controllers import CONTROLLERS  # noqa: E402
+from icrsync_cli.core.model import SensorNoise  # noqa: E402
 from icrsync_cli.experiment import RunRequest, execute  # noqa: E402
-from icrsync_cli.model import SensorNoise  # noqa: E402
-from icrsync_cli.plotting import plot_logs  # noqa: E402
-from icrsync_cli.reporting import arrival_ratios, comparison_cells  # noqa: E402
+from icrsync_cli.inputs.config import load_sequence  # noqa: E402
+from icrsync_cli.report.plotting import plot_logs  # noqa: E402
+from icrsync_cli.report.reporting import arrival_ratios, comparison_cells  # noqa: E402
 
 DOCS = ROOT / "docs"
 FIGURES = DOCS / "figures"
@@ -46,7 +46,7 @@ def _available_controllers() -> list[str]:
     for name in CONTROLLERS:
         if name == "to":
             try:
-                import icrsync_cli.optimal  # noqa: F401
+                import icrsync_cli.core.optimal  # noqa: F401
             except ImportError:
                 continue
         names.append(name)

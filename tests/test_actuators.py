@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from icrsync_cli import actuators as act
-from icrsync_cli.model import SteeringLimits
+from icrsync_cli.core import actuators as act
+from icrsync_cli.core.model import SteeringLimits
 
 #: Paper Table II: Omega_max 0.16 rad/s, A_max 0.0302 rad/s², range ±90°.
 LIMITS = SteeringLimits(max_rate=0.16, max_accel=0.0302, min_angle=-1.5707963, max_angle=1.5707963)

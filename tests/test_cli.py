@@ -246,7 +246,7 @@ def test_subprocess_version_help_and_run(tmp_path, point_turn_file):
 def test_cli_offers_every_controller():
     """The CLI's controller choices are the library's controllers."""
     from icrsync_cli.cli import CONTROLLER_NAMES
-    from icrsync_cli.controllers import CONTROLLERS
+    from icrsync_cli.core.controllers import CONTROLLERS
 
     assert list(CONTROLLER_NAMES) == list(CONTROLLERS)
 
@@ -258,7 +258,7 @@ def test_a_suite_is_refused_by_run_and_expanded_by_compare(root, tmp_path):
     result = CliRunner().invoke(main, ["run", str(suite), "--out", str(tmp_path / "x.mcap")])
     assert result.exit_code == 2 and "icrsync compare" in result.stderr
     assert not (tmp_path / "x.mcap").exists()
-    from icrsync_cli.config import load_suite
+    from icrsync_cli.inputs.config import load_suite
 
     names = [p.name for p in load_suite(suite)]
     assert names == ["transitions_point_turn.yaml", "transitions_ackermann.yaml"]

@@ -1,4 +1,4 @@
-"""Tests of the YAML edge layer, :mod:`icrsync_cli.config`.
+"""Tests of the YAML edge layer, :mod:`icrsync_cli.inputs.config`.
 
 The bulk is one table of bad inputs, one row per kind of mistake, each checked for
 the exception type, the message and the key path it names. Then the shipped files are
@@ -21,15 +21,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from icrsync_cli.config import (
-    ConfigError,
-    default_rover,
-    load_rover,
-    load_sequence,
-    rover_from_dict,
-    sequence_from_dict,
-)
-from icrsync_cli.model import (
+from icrsync_cli.core.model import (
     ContactParams,
     ControllerGains,
     Event,
@@ -37,6 +29,14 @@ from icrsync_cli.model import (
     SensorNoise,
     SteeringLimits,
     Wheel,
+)
+from icrsync_cli.inputs.config import (
+    ConfigError,
+    default_rover,
+    load_rover,
+    load_sequence,
+    rover_from_dict,
+    sequence_from_dict,
 )
 
 REPO = Path(__file__).parent.parent

@@ -1,6 +1,6 @@
 """Tests of the quasi-static slip contact MODEL and ICR drive speeds (MATH.md §8, §10).
 
-Expected values are computed independently of ``icrsync_cli.contact`` wherever
+Expected values are computed independently of ``icrsync_cli.core.contact`` wherever
 possible: steering angles from MATH.md §1, forces re-assembled from their
 components, the twist from a weighted least-squares (minimum-dissipation) fit,
 closed forms for symmetric rovers and fine Euler integration for odometry.
@@ -16,7 +16,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from icrsync_cli.contact import (
+from icrsync_cli.core.contact import (
     ContactResult,
     drive_speeds_from_icr,
     icr_scale,
@@ -25,7 +25,7 @@ from icrsync_cli.contact import (
     twist_from_icr,
     wheel_contact_velocity,
 )
-from icrsync_cli.model import ACKERMANN, POINT_TURN, ContactParams
+from icrsync_cli.core.model import ACKERMANN, POINT_TURN, ContactParams
 
 # ExoMars breadboard, MATH.md §12: FL, FR, CL, CR, RL, RR.
 EXOMARS = np.array(

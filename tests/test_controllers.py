@@ -9,12 +9,12 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from icrsync_cli import actuators as act
-from icrsync_cli import controllers as ctl
-from icrsync_cli import kinematics as kin
-from icrsync_cli.config import default_rover
-from icrsync_cli.model import POINT_TURN, ControllerGains
-from icrsync_cli.simulation import event_target
+from icrsync_cli.core import actuators as act
+from icrsync_cli.core import controllers as ctl
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.model import POINT_TURN, ControllerGains
+from icrsync_cli.core.simulation import event_target
+from icrsync_cli.inputs.config import default_rover
 
 # ---------------------------------------------------------------------------
 # eq. 8: the closed loop of the nested P-controller (MATH.md §5)

@@ -1,6 +1,6 @@
 """Tests of the ICR extended Kalman filter ``IcrEKF`` (paper §III, MATH.md §1-3 and §9).
 
-Expected values come from ``icrsync_cli.kinematics`` (eq. 1-3, independent of the
+Expected values come from ``icrsync_cli.core.kinematics`` (eq. 1-3, independent of the
 filter's own complex-number measurement model), from central differences, and from a
 textbook EKF written out below (explicit row removal, ``K = P Hᵀ S⁻¹``, Joseph form).
 """
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from icrsync_cli import kinematics as kin
-from icrsync_cli.estimation import (
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.estimation import (
     DEFAULT_ACCEL_STD,
     VARIANCE_FLOOR,
     IcrEKF,

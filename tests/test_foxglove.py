@@ -1,8 +1,8 @@
-"""Tests of the Foxglove visualization messages (``icrsync_cli.foxglove``).
+"""Tests of the Foxglove visualization messages (``icrsync_cli.logs.foxglove``).
 
 Every message is validated against its registered JSON Schema; the geometry is
 checked (transforms, ICR sphere, axis lines); the path thinner is checked for its
-bound; and, when :class:`icrsync_cli.logio.LogWriter` is available, the messages are
+bound; and, when :class:`icrsync_cli.logs.logio.LogWriter` is available, the messages are
 written to an MCAP file and read back with the plain ``mcap`` reader.
 """
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from jsonschema import Draft202012Validator
 
-from icrsync_cli import foxglove as fx
+from icrsync_cli.logs import foxglove as fx
 
 EXOMARS_NAMES = ["FL", "FR", "CL", "CR", "RL", "RR"]
 EXOMARS = np.array(
@@ -519,7 +519,7 @@ def test_path_thinner_rejects_bad_input():
 
 def _writer_class():
     try:
-        from icrsync_cli.logio import LogWriter
+        from icrsync_cli.logs.logio import LogWriter
     except ImportError:  # pragma: no cover - logio being written concurrently
         return None
     return LogWriter if hasattr(LogWriter, "register") else None

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from icrsync_cli import kinematics as kin
-from icrsync_cli.model import ACKERMANN, POINT_TURN, SteeringLimits
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.model import ACKERMANN, POINT_TURN, SteeringLimits
 
 INF = math.inf
 

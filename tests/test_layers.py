@@ -10,30 +10,24 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "icrsync_cli"
-CORE = [
-    "model",
-    "kinematics",
-    "controllers",
-    "estimation",
-    "actuators",
-    "contact",
-    "simulation",
-    "tracking",
-    "optimal",
-]
+# The pure core is a folder: every module in it is held to the rule, including new ones.
+CORE = sorted(p.stem for p in (PACKAGE / "core").glob("*.py") if p.stem != "__init__")
 FORBIDDEN_LIBRARIES = {"click", "yaml", "mcap", "matplotlib"}
-FORBIDDEN_PROJECT = {"config", "logio", "cli", "plotting", "recording", "experiment"}
+# Inside the package the core may import only the core (and the package root's version).
+ALLOWED_PROJECT = {"icrsync_cli", "icrsync_cli.core"}
 
 
-def _imports(path: Path) -> set[str]:
+def _imports(path: Path, package: str = "icrsync_cli") -> set[str]:
+    """Absolute names of everything ``path`` imports, relative imports resolved."""
     tree = ast.parse(path.read_text(), filename=str(path))
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
-            if node.level:  # relative: from .x import y
-                found.add("icrsync_cli." + (node.module or ""))
+            if node.level:  # relative: from .x import y, from ..logs import z
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                found.add(".".join([*base, *([node.module] if node.module else [])]))
             else:
                 found.add(node.module or "")
     return found
@@ -42,27 +36,28 @@ def _imports(path: Path) -> set[str]:
 @pytest.mark.parametrize("module", CORE)
 def test_core_module_imports_no_io(module):
     """Pure core modules import no click/yaml/mcap/matplotlib and no edge module."""
-    imports = _imports(PACKAGE / f"{module}.py")
+    imports = _imports(PACKAGE / "core" / f"{module}.py", package="icrsync_cli.core")
     for name in imports:
         top = name.split(".")[0]
         assert top not in FORBIDDEN_LIBRARIES, f"{module} imports {name}"
-        if top == "icrsync_cli" and "." in name:
-            assert name.split(".")[1] not in FORBIDDEN_PROJECT, f"{module} imports {name}"
+        if top == "icrsync_cli":
+            assert ".".join(name.split(".")[:2]) in ALLOWED_PROJECT, f"{module} imports {name}"
 
 
 def test_the_rule_detects_a_violation(tmp_path):
     """The checker itself can fail: a file importing yaml is caught."""
     bad = tmp_path / "bad.py"
-    bad.write_text("import numpy\nfrom yaml import safe_load\nfrom .config import x\n")
-    imports = _imports(bad)
-    assert "yaml" in imports and "icrsync_cli.config" in imports
+    bad.write_text("import numpy\nfrom yaml import safe_load\nfrom ..inputs.config import x\n")
+    imports = _imports(bad, package="icrsync_cli.core")
+    assert "yaml" in imports and "icrsync_cli.inputs.config" in imports
+    assert "icrsync_cli.inputs" not in ALLOWED_PROJECT
 
 
 def test_importing_the_core_loads_no_io_library():
     """At run time too: importing every core module pulls in none of them."""
     code = (
         "import sys\n"
-        + "".join(f"import icrsync_cli.{m}\n" for m in CORE)
+        + "".join(f"import icrsync_cli.core.{m}\n" for m in CORE)
         + f"bad = {sorted(FORBIDDEN_LIBRARIES)!r}\n"
         "loaded = [m for m in bad if m in sys.modules]\n"
         "assert not loaded, loaded\n"

@@ -1,4 +1,4 @@
-"""Tests of the MCAP run-log I/O (``icrsync_cli.logio``)."""
+"""Tests of the MCAP run-log I/O (``icrsync_cli.logs.logio``)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from icrsync_cli import __version__, logio
-from icrsync_cli.logio import (
+from icrsync_cli import __version__
+from icrsync_cli.logs import logio
+from icrsync_cli.logs.logio import (
     RUN_METADATA_NAME,
     SCHEMAS,
     LogData,

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from icrsync_cli.config import default_rover, sequence_from_dict
-from icrsync_cli.controllers import make_controller
+from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.simulation import simulate
 from icrsync_cli.experiment import NonFiniteError, RunRequest, execute
-from icrsync_cli.logio import read_log
-from icrsync_cli.simulation import simulate
+from icrsync_cli.inputs.config import default_rover, sequence_from_dict
+from icrsync_cli.logs.logio import read_log
 
 EDGE_CASES = {
     # Point turn: as close to the frontiers y = ±0.6 and to the wheels as the
@@ -87,7 +87,7 @@ def test_non_finite_step_stops_with_a_clear_error_and_keeps_the_log(
     """A non-finite value stops the run with an error naming the time and the
     quantity, and the log up to that point is kept, finished and readable."""
     import icrsync_cli.experiment as experiment
-    from icrsync_cli.config import load_sequence
+    from icrsync_cli.inputs.config import load_sequence
 
     real = experiment.make_controller
     monkeypatch.setattr(

@@ -18,12 +18,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from icrsync_cli import kinematics as kin
-from icrsync_cli.actuators import rest_to_rest_time
-from icrsync_cli.config import default_rover, load_sequence
-from icrsync_cli.controllers import ChartState, Measurement, Target, make_controller
-from icrsync_cli.model import ACKERMANN, POINT_TURN, Event, Sequence, SteeringLimits
-from icrsync_cli.optimal import (
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.actuators import rest_to_rest_time
+from icrsync_cli.core.controllers import ChartState, Measurement, Target, make_controller
+from icrsync_cli.core.model import ACKERMANN, POINT_TURN, Event, Sequence, SteeringLimits
+from icrsync_cli.core.optimal import (
     BezierPath,
     TimeOptimalController,
     TOOptions,
@@ -37,7 +36,8 @@ from icrsync_cli.optimal import (
     target_point,
     time_optimal_profile,
 )
-from icrsync_cli.simulation import simulate
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.inputs.config import default_rover, load_sequence
 
 ROVER = default_rover()
 P = ROVER.positions
@@ -490,7 +490,7 @@ def test_estimate_feedback_replans_only_on_drift():
 def test_core_module_imports_no_io_and_scipy_lazily():
     """Layering: ``optimal`` is pure core; scipy loads only when a path is optimised."""
     code = (
-        "import sys\nimport icrsync_cli.optimal\n"
+        "import sys\nimport icrsync_cli.core.optimal\n"
         "bad = [m for m in ('click', 'yaml', 'mcap', 'matplotlib', 'scipy') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
@@ -505,7 +505,7 @@ def test_under_noise_to_still_beats_sm_with_comparable_rmse(root, mode):
     gap), and its true-angle RMSE is within 1.5x of `sm`'s."""
     import dataclasses
 
-    from icrsync_cli.model import SensorNoise
+    from icrsync_cli.core.model import SensorNoise
 
     sequence, rover, _ = load_sequence(root / "sequences" / MODES[mode])
     rover = dataclasses.replace(rover, sensors=SensorNoise(0.0087, 0.005))

@@ -1,4 +1,4 @@
-"""Tests of icrsync_cli.plotting on small synthetic MCAP logs.
+"""Tests of icrsync_cli.report.plotting on small synthetic MCAP logs.
 
 The logs are written with the plain ``mcap`` writer (JSON messages, jsonschema
 schemas), independent of ``logio.LogWriter``.
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from icrsync_cli.plotting import FIGURES, PlotError, plot_comparison, plot_logs
+from icrsync_cli.report.plotting import FIGURES, PlotError, plot_comparison, plot_logs
 
 WHEELS = [
     ("FL", 0.68, 0.60),
@@ -275,7 +275,7 @@ def test_without_contact_forces(tmp_path):
 
 def test_contact_model_labels(sm_log, tmp_path, monkeypatch):
     """The lateral-force figures say they come from a contact model."""
-    import icrsync_cli.plotting as plotting
+    import icrsync_cli.report.plotting as plotting
 
     saved = []
     real = plotting._save
@@ -310,7 +310,7 @@ def test_icr_at_infinity(tmp_path):
         events=[(0.5, 0.0, math.inf), (1.5, 0.0, 0.7), (3.5, 0.0, -0.7), (5.0, 0.0, math.inf)],
         duration=7.0,
     )
-    from icrsync_cli.logio import read_log
+    from icrsync_cli.logs.logio import read_log
 
     data = read_log(log)
     assert data.topics["/events"][0]["x"] is None
@@ -329,7 +329,7 @@ def test_sequence_json_with_string_infinity(tmp_path):
         events=[(0.5, 0.0, math.inf), (1.5, 0.0, 0.7)],
         duration=3.0,
     )
-    from icrsync_cli import plotting
+    from icrsync_cli.report import plotting
 
     run = plotting._load(log)
     assert run.mode == "ackermann"
@@ -338,7 +338,7 @@ def test_sequence_json_with_string_infinity(tmp_path):
 
 
 def test_potential_field_target(sm_log):
-    from icrsync_cli import plotting
+    from icrsync_cli.report import plotting
 
     run = plotting._load(sm_log)
     target, found = run.field_target()
@@ -352,8 +352,8 @@ def test_truncated_log_still_plots(tmp_path):
     data = write_log(tmp_path / "full.mcap", chunk_size=2048).read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * 0.6)])
-    from icrsync_cli import plotting
-    from icrsync_cli.logio import LogTruncatedWarning
+    from icrsync_cli.logs.logio import LogTruncatedWarning
+    from icrsync_cli.report import plotting
 
     with pytest.warns(LogTruncatedWarning):  # left to the caller to report
         run = plotting._load(cut)
@@ -383,7 +383,7 @@ def test_not_a_log(tmp_path):
 
 
 def test_time_marks():
-    from icrsync_cli.plotting import _time_marks
+    from icrsync_cli.report.plotting import _time_marks
 
     t = np.arange(0.0, 6.01, 0.2)
     idx = _time_marks(t, 2.0)
@@ -391,7 +391,7 @@ def test_time_marks():
 
 
 def test_clip_infinity():
-    from icrsync_cli.plotting import _clip
+    from icrsync_cli.report.plotting import _clip
 
     xy = np.array([[0.5, 0.5], [np.nan, np.nan], [10.0, 0.0], [-1.0, 2.9]])
     out = _clip(xy, 3.0)
@@ -469,11 +469,11 @@ def test_comparison_errors(tmp_path):
 def test_only_plotting_imports_matplotlib():
     code = (
         "import sys\n"
-        "import icrsync_cli, icrsync_cli.kinematics, icrsync_cli.controllers, "
-        "icrsync_cli.simulation, icrsync_cli.logio, icrsync_cli.contact, "
-        "icrsync_cli.estimation, icrsync_cli.actuators, icrsync_cli.model\n"
+        "import icrsync_cli, icrsync_cli.core.kinematics, icrsync_cli.core.controllers, "
+        "icrsync_cli.core.simulation, icrsync_cli.logs.logio, icrsync_cli.core.contact, "
+        "icrsync_cli.core.estimation, icrsync_cli.core.actuators, icrsync_cli.core.model\n"
         "assert 'matplotlib' not in sys.modules, 'core imported matplotlib'\n"
-        "import icrsync_cli.plotting\n"
+        "import icrsync_cli.report.plotting\n"
         "assert 'matplotlib' not in sys.modules, 'plotting imports matplotlib eagerly'\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

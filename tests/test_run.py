@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from icrsync_cli import kinematics as kin
-from icrsync_cli.config import load_sequence
-from icrsync_cli.controllers import make_controller
-from icrsync_cli.simulation import simulate
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.inputs.config import load_sequence
 
 
 def _run(path, controller, seed=0, **options):
@@ -107,7 +107,7 @@ def test_same_seed_same_result_different_seed_different_noise(point_turn_file):
     """One explicit Generator drives all noise: equal seeds give equal runs."""
     import dataclasses
 
-    from icrsync_cli.model import SensorNoise
+    from icrsync_cli.core.model import SensorNoise
 
     sequence, rover, _ = load_sequence(point_turn_file)
     rover = dataclasses.replace(rover, sensors=SensorNoise(0.0087, 0.005))

@@ -14,10 +14,10 @@ import sys
 import pytest
 
 from icrsync_cli import sweep as sw
-from icrsync_cli.config import load_sequence, rover_from_dict, sequence_from_dict
+from icrsync_cli.core.model import Fault
 from icrsync_cli.experiment import NonFiniteError
-from icrsync_cli.model import Fault
-from icrsync_cli.recording import rover_to_dict
+from icrsync_cli.inputs.config import load_sequence, rover_from_dict, sequence_from_dict
+from icrsync_cli.logs.recording import rover_to_dict
 from icrsync_cli.sweep import SweepError, Vary, parse_vary, plan_sweep
 
 RUNS = 3

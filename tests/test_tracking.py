@@ -14,13 +14,13 @@ import math
 import numpy as np
 import pytest
 
-from icrsync_cli import kinematics as kin
-from icrsync_cli.config import load_sequence
-from icrsync_cli.controllers import make_controller
+from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.model import Fault, SensorNoise
+from icrsync_cli.core.simulation import simulate
 from icrsync_cli.experiment import RunRequest, execute
-from icrsync_cli.logio import read_log
-from icrsync_cli.model import Fault, SensorNoise
-from icrsync_cli.simulation import simulate
+from icrsync_cli.inputs.config import load_sequence
+from icrsync_cli.logs.logio import read_log
 
 NOISE = SensorNoise(angle_noise=0.0087, rate_noise=0.005)
 

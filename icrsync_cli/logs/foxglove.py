@@ -10,7 +10,7 @@ so that a run log opened in Foxglove shows the rover in a 3D panel:
 * ``/rover/path`` (``foxglove.PosesInFrame``): thinned trail of ``base_link`` poses in
   ``odom``.
 
-The caller writes them, e.g. with :class:`icrsync_cli.logio.LogWriter` after
+The caller writes them, e.g. with :class:`icrsync_cli.logs.logio.LogWriter` after
 :func:`register_topics`::
 
     register_topics(log)
@@ -536,7 +536,7 @@ def register_topics(writer: Any) -> None:
     ----------
     writer : object
         Anything with ``register(topic, schema_name, schema)``, e.g.
-        :class:`icrsync_cli.logio.LogWriter`; called once per topic of :data:`SCHEMAS`.
+        :class:`icrsync_cli.logs.logio.LogWriter`; called once per topic of :data:`SCHEMAS`.
     """
     for topic, (name, schema) in SCHEMAS.items():
         writer.register(topic, name, schema)
@@ -557,7 +557,7 @@ def time_stamp(t: float) -> dict[str, int]:
     -------
     dict
         ``{"sec": int, "nsec": int}`` with ``sec * 10**9 + nsec == round(t * 1e9)``
-        (the ``log_time`` that :meth:`icrsync_cli.logio.LogWriter.write` uses) and
+        (the ``log_time`` that :meth:`icrsync_cli.logs.logio.LogWriter.write` uses) and
         ``0 <= nsec < 10**9``.
 
     Raises

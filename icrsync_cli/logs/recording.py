@@ -21,10 +21,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import __version__, foxglove
-from . import kinematics as kin
-from .model import Rover, Sequence
-from .simulation import StepRecord
+from .. import __version__
+from ..core import kinematics as kin
+from ..core.model import Rover, Sequence
+from ..core.simulation import StepRecord
+from . import foxglove
 
 
 def _xy(n: np.ndarray) -> tuple[float | None, float | None]:

@@ -1,7 +1,7 @@
 """Load rover and sequence YAML files into validated frozen dataclasses.
 
 This is the edge layer: everything the user writes is checked here, once, so the
-pure core can trust the :mod:`icrsync_cli.model` values it receives. Every problem is
+pure core can trust the :mod:`icrsync_cli.core.model` values it receives. Every problem is
 reported as a :class:`ConfigError` that names the file, the key path (such as
 ``wheels[3].x`` or ``events[7].icr``) and what to fix, on a single line.
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from icrsync_cli.model import (
+from icrsync_cli.core.model import (
     ACKERMANN,
     FAULT_DROPOUT,
     FAULT_KINDS,
@@ -868,7 +868,7 @@ def sequence_from_dict(data: Any, source: str, rover: Rover) -> Sequence:
     Besides types and ranges this checks that event times strictly increase, that
     ``duration * rover.controller.rate_hz`` stays within the period bound, and that
     every target ICR is reachable from the previous one
-    (:func:`icrsync_cli.kinematics.transition_problem`).
+    (:func:`icrsync_cli.core.kinematics.transition_problem`).
 
     Parameters
     ----------
@@ -1026,7 +1026,7 @@ def _fmt_icr(icr: tuple[float, float]) -> str:
 
 
 def _check_reachable(events: list[Event], src: str, rover: Rover, mode: str) -> None:
-    from icrsync_cli.kinematics import transition_problem
+    from icrsync_cli.core.kinematics import transition_problem
 
     positions = rover.positions
     limits = rover.steering

@@ -36,7 +36,7 @@ one point) every least-squares solution satisfies the balance exactly; we then
 return the minimum-norm one (in the scaled variables ``(v_x, v_y, L omega_z)``,
 ``L`` the RMS wheel radius, so that the norm is in m/s throughout).
 
-Only numpy, math, dataclasses and :mod:`icrsync_cli.model` are imported: this is
+Only numpy, math, dataclasses and :mod:`icrsync_cli.core.model` are imported: this is
 part of the pure core.
 
 The public functions validate their arguments. The simulation, whose inputs are
@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from icrsync_cli.model import ACKERMANN, POINT_TURN, ContactParams
+from icrsync_cli.core.model import ACKERMANN, POINT_TURN, ContactParams
 
 __all__ = [
     "ContactResult",
@@ -250,7 +250,7 @@ def icr_scale(n, speed: float, mode: str) -> float:
     speed : float
         m/s (Ackermann) or rad/s (point turn), signed.
     mode : str
-        :data:`icrsync_cli.model.ACKERMANN` or :data:`icrsync_cli.model.POINT_TURN`.
+        :data:`icrsync_cli.core.model.ACKERMANN` or :data:`icrsync_cli.core.model.POINT_TURN`.
 
     Returns
     -------

@@ -314,7 +314,7 @@ def _seq_icr(e: Mapping[str, Any]) -> tuple[float, float]:
 
 
 def _load(path: Path) -> _Run:
-    from icrsync_cli.logio import LogError, read_log
+    from icrsync_cli.logs.logio import LogError, read_log
 
     path = Path(path)
     try:
@@ -603,7 +603,7 @@ def _fig_field(run: _Run, Figure):
     import matplotlib
     from matplotlib.colors import Normalize
 
-    from icrsync_cli.controllers import potential_field
+    from icrsync_cli.core.controllers import potential_field
 
     target, found = run.field_target()
     eps = run.repulsion if run.repulsion is not None else 0.5

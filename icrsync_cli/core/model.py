@@ -1,6 +1,6 @@
 """Frozen value types shared by every layer: rover geometry, limits, sequences.
 
-These are built once, validated, at the edge (``icrsync_cli.config``) and are then
+These are built once, validated, at the edge (``icrsync_cli.inputs.config``) and are then
 trusted by the pure core. All quantities are SI units and radians, in the rover body
 frame (x forward, y left, z up), as in the paper's Fig. 3.
 """

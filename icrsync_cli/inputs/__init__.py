@@ -1,0 +1,1 @@
+"""The input edge: strict YAML loaders that build the core's frozen dataclasses."""

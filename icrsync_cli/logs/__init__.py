@@ -1,0 +1,1 @@
+"""The log edge: MCAP writing and reading, Foxglove messages."""

@@ -1,0 +1,1 @@
+"""The reporting edge: tables and figures, drawn from logs and summaries only."""
