@@ -1,4 +1,4 @@
-"""The simulation loop: events → controller → actuators → sensors → metrics.
+"""The simulation loop: events → sensors → controller → plant → metrics.
 
 Pure: it takes validated dataclasses and a ``numpy.random.Generator`` and hands one
 ``StepRecord`` per period to a caller-supplied sink (the CLI's MCAP writer, a test's
@@ -9,31 +9,39 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import (
-    ActuatorState,
-    command_infeasible,
-    rest_to_rest_time,
-    step_actuators,
+from .actuators import rest_to_rest_time
+from .contact import _drive_speeds, _icr_scale, drive_speeds_from_icr
+from .controllers import ChartState, Command, Controller, Measurement, Target
+from .metrics import (
+    Arrival,
+    Totals,
+    add_estimate,
+    add_period,
+    arrival_step,
+    arrivals_summary,
+    commands_saturated,
+    motion_peaks,
+    summary,
+    true_fit,
 )
-from .contact import (
-    _drive_speeds,
-    _icr_scale,
-    _integrate_pose,
-    _rms_radius,
-    _solve_contact,
-    drive_speeds_from_icr,
-    solve_contact,
+from .model import ACKERMANN, POINT_TURN, Rover, Sequence, SteeringLimits
+from .plant import (
+    ContactModel,
+    FaultSchedule,
+    PlantState,
+    contact_model,
+    drive_step,
+    fault_effects,
+    fault_schedule,
+    plant_initial,
+    plant_step,
 )
-from .controllers import ChartState, Controller, Measurement, Target
-from .model import ACKERMANN, FAULT_BLOCKED, FAULT_DROPOUT, FAULT_SLOW, POINT_TURN, Rover, Sequence
-
-ARRIVAL_ANGLE = math.radians(0.5)
-ARRIVAL_RATE = 0.005
+from .sensors import measure
 
 
 @dataclass(frozen=True)
@@ -111,18 +119,6 @@ class StepRecord:
 
 
 @dataclass
-class _Arrival:
-    t: float
-    target_angles: np.ndarray
-    lower_bound_s: float
-    icr: tuple[float, float] = (0.0, 0.0)
-    arrival_s: float | None = None
-    rmse_sum: float = 0.0
-    periods: int = 0
-    saturated: int = 0
-
-
-@dataclass
 class RunResult:
     """Summary of a run, plain data ready for JSON (SI units, degrees where named)."""
 
@@ -136,46 +132,34 @@ def event_target(event_icr: tuple[float, float], speed: float, t: float) -> Targ
     return Target(n=kin.icr_to_n(event_icr), speed=float(speed), t=float(t))
 
 
-def fault_effects(rover: Rover, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mechanism mobility and sensor availability of every wheel at time ``t``.
+@dataclass(frozen=True)
+class _Context:
+    """What stays fixed during a run, prepared once from the validated inputs."""
 
-    Returns
-    -------
-    mobility : (N,) ndarray
-        1 healthy, 0 blocked, ``rate_scale`` slow.
-    sensed : (N,) ndarray of bool
-        False inside a dropout window.
-    """
-    return _FaultSchedule(rover)(t)
+    rover: Rover
+    sequence: Sequence
+    positions: np.ndarray
+    limits: SteeringLimits
+    T: float
+    periods: int
+    faults: FaultSchedule
+    contact: ContactModel
 
 
-class _FaultSchedule:
-    """``fault_effects`` with the wheel lookup done once; returns shared arrays.
+@dataclass(frozen=True)
+class _Run:
+    """The loop's state between periods (the plant's, the target's, the metrics')."""
 
-    With no fault active the same two arrays come back every time, so callers must
-    not modify them.
-    """
-
-    def __init__(self, rover: Rover) -> None:
-        N = rover.n_wheels
-        index = {name: i for i, name in enumerate(rover.wheel_names)}
-        self.faults = [(index[f.wheel], f) for f in rover.faults]
-        self.healthy = np.ones(N), np.ones(N, dtype=bool)
-        self.N = N
-
-    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        if not self.faults:
-            return self.healthy
-        mobility = np.ones(self.N)
-        sensed = np.ones(self.N, dtype=bool)
-        for i, fault in self.faults:
-            if fault.kind == FAULT_BLOCKED and t >= fault.t:
-                mobility[i] = 0.0
-            elif fault.kind == FAULT_SLOW and t >= fault.t:
-                mobility[i] = min(mobility[i], fault.rate_scale)
-            elif fault.kind == FAULT_DROPOUT and fault.t <= t < fault.until:
-                sensed[i] = False
-        return mobility, sensed
+    plant: PlantState
+    target: Target
+    fit_n: np.ndarray
+    active: np.ndarray
+    pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    totals: Totals = field(default_factory=Totals)
+    arrivals: tuple[Arrival, ...] = ()
+    deactivations: tuple[dict, ...] = ()
+    next_event: int = 0
+    completed: int = 0
 
 
 def simulate(
@@ -188,6 +172,8 @@ def simulate(
     should_stop: Callable[[], bool] | None = None,
 ) -> RunResult:
     """Run a sequence against a controller on the kinematic actuator model.
+
+    Each period: events → sensors → controller → plant → metrics (``_period``).
 
     Parameters
     ----------
@@ -209,177 +195,176 @@ def simulate(
     RunResult
     """
     P = rover.positions
-    N = rover.n_wheels
-    limits = rover.steering
     T = rover.controller.T
-    periods = int(round(sequence.duration / T))
-    events = sequence.events
-    first = events[0]
-    target = event_target(first.icr, 0.0, 0.0)
-    angles0 = kin.steering_angles_from_n(P, target.n)
-    state = ActuatorState(angles0.copy(), np.zeros(N), np.zeros(N))
-    controller.reset(angles0.copy(), target)
-
-    metrics = _Metrics(N, limits.max_rate, limits.max_accel, T)
-    arrivals: list[_Arrival] = []
+    ctx = _Context(
+        rover=rover,
+        sequence=sequence,
+        positions=P,
+        limits=rover.steering,
+        T=T,
+        periods=int(round(sequence.duration / T)),
+        faults=fault_schedule(rover),
+        contact=contact_model(P, rover.contact),
+    )
+    target = event_target(sequence.events[0].icr, 0.0, 0.0)
+    plant = plant_initial(kin.steering_angles_from_n(P, target.n))
+    controller.reset(plant.angle.copy(), target)
+    run = _Run(plant, target, target.n, np.ones(rover.n_wheels, dtype=bool))
     records: list[StepRecord] = []
-    next_event = 0
-    fit_n = target.n
-    noise = rover.sensors
-    completed = 0
-    pose = np.zeros(3)
-    deactivations: list[dict] = []
-    active = np.ones(N, dtype=bool)
-    faults = _FaultSchedule(rover)
-    # The contact model, checked once here instead of every period (solve_contact).
-    params = rover.contact
-    c_lat = float(params.lateral_stiffness)
-    c_long = float(params.longitudinal_stiffness)
-    rr = float(params.rolling_resistance)
-    if not all(math.isfinite(v) and v >= 0.0 for v in (c_lat, c_long, rr)):
-        solve_contact(P, state.angle, np.zeros(N), params)  # raises the ValueError
-    length = _rms_radius(P)
-    for k in range(periods):
+    for k in range(ctx.periods):
         if should_stop is not None and should_stop():
             break
-        t = k * T
-        fired = []
-        while next_event < len(events) and events[next_event].t <= t + 1e-9:
-            ev = events[next_event]
-            target = event_target(ev.icr, ev.speed, ev.t)
-            controller.set_target(target)
-            goal = kin.steering_angles_from_n(P, target.n)
-            arrivals.append(
-                _Arrival(ev.t, goal, rest_to_rest_time(goal - state.angle, limits), ev.icr)
-            )
-            fired.append(next_event)
-            next_event += 1
-
-        mobility, sensed = faults(t)
-        measured_angle = state.angle + noise.angle_noise * rng.standard_normal(N)
-        measured_rate = state.rate + noise.rate_noise * rng.standard_normal(N)
-        all_sensed = sensed.all()
-        if not all_sensed:
-            measured_angle = np.where(sensed, measured_angle, np.nan)
-            measured_rate = np.where(sensed, measured_rate, np.nan)
-        measurement = Measurement(t, measured_angle, measured_rate)
-        command = controller.step(measurement)
-
-        icr = command.icr
-        k_scale = _safe_scale(icr, target.speed, sequence.mode)
-        steer_for_drive = measured_angle
-        if not (all_sensed and np.isfinite(measured_angle).all()):
-            steer_for_drive = np.where(
-                np.isfinite(measured_angle), measured_angle, kin.steering_angles_from_n(P, icr)
-            )
-        drive = _drive_speeds_checked(P, steer_for_drive, icr, k_scale)
-
-        active = np.ones(N, dtype=bool) if command.active is None else command.active
-        infeasible_cmd = command_infeasible(command.rate, state.profile_rate, limits, T)
-        saturated = bool((infeasible_cmd & active).any())
-        new_state = step_actuators(state, command.rate, limits, T, mobility=mobility)
-        # A faulty mechanism's abrupt stop is the fault's, not the controller's.
-        healthy = (mobility == 1.0) & active
-        metrics.add_motion(state, new_state, healthy)
-        state = new_state
-        # The drive speeds act on the wheels as they stand after the steering move.
-        if np.isfinite(state.angle).all() and np.isfinite(drive).all():
-            twist, _, lateral, longitudinal, effort = _solve_contact(
-                P, state.angle, drive, c_lat, c_long, rr, length
-            )
-            for a in (twist, lateral, longitudinal):
-                a.setflags(write=False)
-        else:  # solve_contact raises the ValueError
-            result = solve_contact(P, state.angle, drive, params)
-            twist, lateral = result.twist, result.lateral
-            longitudinal, effort = result.longitudinal, result.drive_effort
-        pose = np.array(_integrate_pose(*pose.tolist(), *twist.tolist(), T))
-        metrics.add_contact(lateral, effort)
-
-        # The fast fit: it agrees with fit_icr to ~1e-12 rad, which no metric
-        # resolves, and nothing here feeds back into the control loop.
-        if active.all():
-            fit_n, rmse = kin.fit_icr_rmse(P, state.angle, fit_n, iterations=8)
-        else:
-            fit_n, rmse = kin.fit_icr_rmse(P[active], state.angle[active], fit_n, iterations=8)
-        if command.estimate is not None:
-            metrics.add_estimate(kin.sphere_distance(command.estimate.n, fit_n))
-        for wheel, _ in command.detections:
-            deactivations.append({"wheel": rover.wheel_names[wheel], "t": t})
-        t_end = (k + 1) * T
-        metrics.add_step(rmse, saturated, command.infeasible)
-        if arrivals:
-            arr = arrivals[-1]
-            arr.rmse_sum += rmse
-            arr.periods += 1
-            arr.saturated += int(saturated)
-            if arr.arrival_s is None and _arrived(state, arr.target_angles, active):
-                arr.arrival_s = round(max(0.0, t_end - arr.t), 9)
-
-        record = StepRecord(
-            t=t,
-            t_end=t_end,
-            measured_angle=measured_angle,
-            measured_rate=measured_rate,
-            command_rate=command.rate,
-            command_angle=command.angle,
-            actual_angle=state.angle,
-            actual_rate=state.rate,
-            target_n=target.n,
-            plan=command.plan,
-            drive_speed=drive,
-            fit_n=fit_n,
-            rmse=rmse,
-            saturated=saturated,
-            infeasible=command.infeasible,
-            active=active,
-            events=tuple(fired),
-            lateral=lateral,
-            longitudinal=longitudinal,
-            twist=twist,
-            pose=pose,
-            estimate=command.estimate,
-            estimate_cov=command.estimate_cov,
-            detections=command.detections,
-        )
+        run, record = _period(ctx, run, controller, rng, k)
         if sink is not None:
             sink(record)
         if keep_records:
             records.append(record)
-        completed += 1
-
-    final_target = kin.steering_angles_from_n(P, target.n)
-    final_error = float(np.max(np.abs(state.angle - final_target)[active]))
-    summary = metrics.summary()
-    summary.update(
-        controller=controller.name,
-        sequence=sequence.name,
-        mode=sequence.mode,
-        periods=completed,
-        duration_s=completed * T,
-        final_error_deg=math.degrees(final_error),
-        deactivations=deactivations,
-        arrivals=[
-            {
-                "t": a.t,
-                "target": _icr_text(a.icr),
-                "arrival_s": a.arrival_s,
-                "lower_bound_s": a.lower_bound_s,
-                # Over the event's window, until the next event.
-                "rmse_mean_deg": math.degrees(a.rmse_sum / a.periods) if a.periods else 0.0,
-                "commands_saturated": a.saturated,
-            }
-            for a in arrivals
-        ],
+    return RunResult(
+        summary=_summary(ctx, run, controller.name), periods=run.completed, records=records
     )
-    return RunResult(summary=summary, periods=completed, records=records)
 
 
-def _icr_text(icr: tuple[float, float]) -> str:
-    return (
-        "("
-        + ", ".join("∞" if c == math.inf else "-∞" if c == -math.inf else f"{c:g}" for c in icr)
-        + ")"
+def _period(
+    ctx: _Context, run: _Run, controller: Controller, rng: np.random.Generator, k: int
+) -> tuple[_Run, StepRecord]:
+    """One period ``[k T, (k + 1) T)`` of the loop."""
+    T, t, t_end = ctx.T, k * ctx.T, (k + 1) * ctx.T
+    run, fired = _dispatch(ctx, run, controller, t)
+    mobility, sensed = fault_effects(ctx.faults, t)
+    measurement = measure(t, run.plant.angle, run.plant.rate, sensed, ctx.rover.sensors, rng)
+    command, drive = _control(ctx, controller, measurement, run.target)
+    active = np.ones_like(run.active) if command.active is None else command.active
+    profile = run.plant.units.profile_rate
+    saturated = commands_saturated(command.rate, profile, ctx.limits, T, active)
+
+    plant = plant_step(run.plant, command.rate, ctx.limits, T, mobility)
+    # The drive speeds act on the wheels as they stand after the steering move.
+    contact = drive_step(ctx.contact, plant.angle, drive, run.pose, T)
+
+    fit_n, rmse = true_fit(ctx.positions, plant.angle, active, run.fit_n)
+    # A faulty mechanism's abrupt stop is the fault's, not the controller's.
+    healthy = (mobility == 1.0) & active
+    totals = add_period(
+        run.totals,
+        rmse=rmse,
+        saturated=saturated,
+        infeasible=command.infeasible,
+        peaks=motion_peaks(run.plant.rate, plant.rate, healthy, T),
+        lateral=contact.lateral,
+        effort=contact.effort,
+        T=T,
+    )
+    if command.estimate is not None:
+        totals = add_estimate(totals, kin.sphere_distance(command.estimate.n, fit_n))
+    arrivals = run.arrivals
+    if arrivals:
+        last = arrival_step(
+            arrivals[-1],
+            rmse=rmse,
+            saturated=saturated,
+            angle=plant.angle,
+            rate=plant.rate,
+            active=active,
+            t_end=t_end,
+        )
+        arrivals = (*arrivals[:-1], last)
+    names = ctx.rover.wheel_names
+    lost = tuple({"wheel": names[wheel], "t": t} for wheel, _ in command.detections)
+    run = replace(
+        run,
+        plant=plant,
+        fit_n=fit_n,
+        active=active,
+        pose=contact.pose,
+        totals=totals,
+        arrivals=arrivals,
+        deactivations=run.deactivations + lost,
+        completed=run.completed + 1,
+    )
+    record = _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated, fired)
+    return run, record
+
+
+def _dispatch(
+    ctx: _Context, run: _Run, controller: Controller, t: float
+) -> tuple[_Run, tuple[int, ...]]:
+    """Hand the controller every event due by ``t``; open each one's arrival window."""
+    events = ctx.sequence.events
+    i, target, arrivals = run.next_event, run.target, run.arrivals
+    first = i
+    while i < len(events) and events[i].t <= t + 1e-9:
+        ev = events[i]
+        target = event_target(ev.icr, ev.speed, ev.t)
+        controller.set_target(target)
+        goal = kin.steering_angles_from_n(ctx.positions, target.n)
+        bound = rest_to_rest_time(goal - run.plant.angle, ctx.limits)
+        arrivals = (*arrivals, Arrival(ev.t, goal, bound, ev.icr))
+        i += 1
+    if i == first:
+        return run, ()
+    return replace(run, target=target, arrivals=arrivals, next_event=i), tuple(range(first, i))
+
+
+def _control(
+    ctx: _Context, controller: Controller, measurement: Measurement, target: Target
+) -> tuple[Command, np.ndarray]:
+    """The controller's steering command and the drive speeds synchronized to its ICR.
+
+    The drive speeds follow the measured angles (MATH.md §8); a wheel without a
+    measurement takes the angle of the command's ICR.
+    """
+    command = controller.step(measurement)
+    icr = command.icr
+    k_scale = _safe_scale(icr, target.speed, ctx.sequence.mode)
+    steer = measurement.angle
+    if not np.isfinite(steer).all():
+        steer = np.where(np.isfinite(steer), steer, kin.steering_angles_from_n(ctx.positions, icr))
+    return command, _drive_speeds_checked(ctx.positions, steer, icr, k_scale)
+
+
+def _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated, fired):
+    """The period's ``StepRecord`` (``run`` is the state at ``t_end``)."""
+    return StepRecord(
+        t=t,
+        t_end=t_end,
+        measured_angle=measurement.angle,
+        measured_rate=measurement.rate,
+        command_rate=command.rate,
+        command_angle=command.angle,
+        actual_angle=run.plant.angle,
+        actual_rate=run.plant.rate,
+        target_n=run.target.n,
+        plan=command.plan,
+        drive_speed=drive,
+        fit_n=run.fit_n,
+        rmse=rmse,
+        saturated=saturated,
+        infeasible=command.infeasible,
+        active=run.active,
+        events=fired,
+        lateral=contact.lateral,
+        longitudinal=contact.longitudinal,
+        twist=contact.twist,
+        pose=contact.pose,
+        estimate=command.estimate,
+        estimate_cov=command.estimate_cov,
+        detections=command.detections,
+    )
+
+
+def _summary(ctx: _Context, run: _Run, name: str) -> dict:
+    """The run's summary: metrics, final error, deactivations, arrivals."""
+    final_target = kin.steering_angles_from_n(ctx.positions, run.target.n)
+    final_error = float(np.max(np.abs(run.plant.angle - final_target)[run.active]))
+    return summary(run.totals, ctx.limits) | dict(
+        controller=name,
+        sequence=ctx.sequence.name,
+        mode=ctx.sequence.mode,
+        periods=run.completed,
+        duration_s=run.completed * ctx.T,
+        final_error_deg=math.degrees(final_error),
+        deactivations=list(run.deactivations),
+        arrivals=arrivals_summary(list(run.arrivals)),
     )
 
 
@@ -413,81 +398,3 @@ def _drive_speeds_checked(P: np.ndarray, steer: np.ndarray, n: np.ndarray, k: fl
         nx, ny, nz = nv.tolist()
         return _drive_speeds(P, steer, nx, ny, nz, float(k))
     return drive_speeds_from_icr(P, steer, n, k)  # raises the ValueError
-
-
-def _arrived(state: ActuatorState, goal: np.ndarray, active: np.ndarray) -> bool:
-    return bool(
-        np.all(np.abs(state.angle - goal)[active] <= ARRIVAL_ANGLE)
-        and np.all(np.abs(state.rate)[active] < ARRIVAL_RATE)
-    )
-
-
-class _Metrics:
-    """Running totals for the summary."""
-
-    def __init__(self, N: int, max_rate: float, max_accel: float, T: float) -> None:
-        self.max_rate = max_rate
-        self.max_accel = max_accel
-        self.T = T
-        self.rmse_sum = 0.0
-        self.rmse_max = 0.0
-        self.steps = 0
-        self.saturated = 0
-        self.infeasible = 0
-        self.rate_peak = 0.0
-        self.accel_peak = 0.0
-        self.lateral_sum = 0.0
-        self.lateral_count = 0
-        self.effort = 0.0
-        self.estimate_sum = 0.0
-        self.estimate_max = 0.0
-        self.estimate_count = 0
-
-    def add_motion(self, before: ActuatorState, after: ActuatorState, healthy) -> None:
-        if healthy.all():
-            rate, previous = after.rate, before.rate
-        elif healthy.any():
-            rate, previous = after.rate[healthy], before.rate[healthy]
-        else:
-            return
-        self.rate_peak = max(self.rate_peak, float(np.abs(rate).max()))
-        self.accel_peak = max(self.accel_peak, float((np.abs(rate - previous) / self.T).max()))
-
-    def add_estimate(self, distance: float) -> None:
-        self.estimate_sum += distance
-        self.estimate_max = max(self.estimate_max, distance)
-        self.estimate_count += 1
-
-    def add_contact(self, lateral: np.ndarray, effort: np.ndarray) -> None:
-        self.lateral_sum += float(np.sum(np.abs(lateral)))
-        self.lateral_count += lateral.size
-        self.effort += float(np.sum(effort)) * self.T
-
-    def add_step(self, rmse: float, saturated: bool, infeasible: bool) -> None:
-        self.rmse_sum += rmse
-        self.rmse_max = max(self.rmse_max, rmse)
-        self.steps += 1
-        self.saturated += int(saturated)
-        self.infeasible += int(infeasible)
-
-    def summary(self) -> dict:
-        mean = self.rmse_sum / self.steps if self.steps else 0.0
-        extra = {}
-        if self.estimate_count:
-            extra["estimate_error"] = {
-                "mean": self.estimate_sum / self.estimate_count,
-                "max": self.estimate_max,
-            }
-        return extra | {
-            "steering_rmse_deg": {"mean": math.degrees(mean), "max": math.degrees(self.rmse_max)},
-            "limits": {
-                "max_rate_ratio": self.rate_peak / self.max_rate,
-                "max_accel_ratio": self.accel_peak / self.max_accel,
-            },
-            "commands_saturated": self.saturated,
-            "plan_infeasible": self.infeasible,
-            "lateral_force_n": {
-                "mean": self.lateral_sum / self.lateral_count if self.lateral_count else 0.0
-            },
-            "drive_effort": self.effort,
-        }

@@ -1,0 +1,244 @@
+"""Metrics and arrivals of a run, read from the plant's true state only.
+
+Running totals are frozen dataclasses that each period replaces; the summary turns
+them into plain data (SI units, degrees where the key says so).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import kinematics as kin
+from .actuators import command_infeasible
+from .model import SteeringLimits
+
+#: A transition has arrived when every active wheel is this close to its goal ...
+ARRIVAL_ANGLE = math.radians(0.5)
+#: ... and turning slower than this, rad/s.
+ARRIVAL_RATE = 0.005
+
+
+def true_fit(
+    positions: np.ndarray, angle: np.ndarray, active: np.ndarray, n0: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """ICR fitted to the true angles of the active wheels, and their RMSE (MATH.md §9).
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        m, body frame.
+    angle : (N,) ndarray
+        True steering angles, rad.
+    active : (N,) ndarray of bool
+    n0 : (3,) ndarray
+        Start of the fit (last period's ICR).
+
+    Returns
+    -------
+    n : (3,) ndarray
+    rmse : float
+        rad.
+    """
+    # The fast fit: it agrees with fit_icr to ~1e-12 rad, which no metric
+    # resolves, and nothing here feeds back into the control loop.
+    if active.all():
+        return kin.fit_icr_rmse(positions, angle, n0, iterations=8)
+    return kin.fit_icr_rmse(positions[active], angle[active], n0, iterations=8)
+
+
+def commands_saturated(
+    command: np.ndarray,
+    profile_rate: np.ndarray,
+    limits: SteeringLimits,
+    T: float,
+    active: np.ndarray,
+) -> bool:
+    """Whether some active wheel's command is infeasible for its unit this period."""
+    return bool((command_infeasible(command, profile_rate, limits, T) & active).any())
+
+
+def motion_peaks(
+    before: np.ndarray, after: np.ndarray, healthy: np.ndarray, T: float
+) -> tuple[float, float]:
+    """Largest true rate (rad/s) and rate change per period (rad/s^2) of healthy wheels.
+
+    ``before`` and ``after`` are the (N,) true rates at the start and end of the period;
+    (0, 0) when no wheel is healthy.
+    """
+    if healthy.all():
+        rate, previous = after, before
+    elif healthy.any():
+        rate, previous = after[healthy], before[healthy]
+    else:
+        return 0.0, 0.0
+    return float(np.abs(rate).max()), float((np.abs(rate - previous) / T).max())
+
+
+@dataclass(frozen=True)
+class Totals:
+    """Running totals of a run (rad, N, J)."""
+
+    steps: int = 0
+    rmse_sum: float = 0.0
+    rmse_max: float = 0.0
+    saturated: int = 0
+    infeasible: int = 0
+    rate_peak: float = 0.0
+    accel_peak: float = 0.0
+    lateral_sum: float = 0.0
+    lateral_count: int = 0
+    effort: float = 0.0
+    estimate_sum: float = 0.0
+    estimate_max: float = 0.0
+    estimate_count: int = 0
+
+
+def add_period(
+    totals: Totals,
+    *,
+    rmse: float,
+    saturated: bool,
+    infeasible: bool,
+    peaks: tuple[float, float],
+    lateral: np.ndarray,
+    effort: np.ndarray,
+    T: float,
+) -> Totals:
+    """``totals`` with one more period: its RMSE (rad), flags, peaks, forces (N)."""
+    return replace(
+        totals,
+        steps=totals.steps + 1,
+        rmse_sum=totals.rmse_sum + rmse,
+        rmse_max=max(totals.rmse_max, rmse),
+        saturated=totals.saturated + int(saturated),
+        infeasible=totals.infeasible + int(infeasible),
+        rate_peak=max(totals.rate_peak, peaks[0]),
+        accel_peak=max(totals.accel_peak, peaks[1]),
+        lateral_sum=totals.lateral_sum + float(np.sum(np.abs(lateral))),
+        lateral_count=totals.lateral_count + lateral.size,
+        effort=totals.effort + float(np.sum(effort)) * T,
+    )
+
+
+def add_estimate(totals: Totals, distance: float) -> Totals:
+    """``totals`` with one more ICR-estimate error, rad on the unit sphere."""
+    return replace(
+        totals,
+        estimate_sum=totals.estimate_sum + distance,
+        estimate_max=max(totals.estimate_max, distance),
+        estimate_count=totals.estimate_count + 1,
+    )
+
+
+def summary(totals: Totals, limits: SteeringLimits) -> dict:
+    """The run's metrics as plain data; ``limits.*`` are ratios to ``limits``."""
+    mean = totals.rmse_sum / totals.steps if totals.steps else 0.0
+    extra = {}
+    if totals.estimate_count:
+        extra["estimate_error"] = {
+            "mean": totals.estimate_sum / totals.estimate_count,
+            "max": totals.estimate_max,
+        }
+    lateral = totals.lateral_sum / totals.lateral_count if totals.lateral_count else 0.0
+    return extra | {
+        "steering_rmse_deg": {"mean": math.degrees(mean), "max": math.degrees(totals.rmse_max)},
+        "limits": {
+            "max_rate_ratio": totals.rate_peak / limits.max_rate,
+            "max_accel_ratio": totals.accel_peak / limits.max_accel,
+        },
+        "commands_saturated": totals.saturated,
+        "plan_infeasible": totals.infeasible,
+        "lateral_force_n": {"mean": lateral},
+        "drive_effort": totals.effort,
+    }
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """One event's transition window.
+
+    Attributes
+    ----------
+    t : float
+        Event time, s.
+    target_angles : (N,) ndarray
+        Goal angles, rad.
+    lower_bound_s : float
+        Lower bound on the transition time, s.
+    icr : tuple of float
+        The event's ICR, m.
+    arrival_s : float
+        Time from the event to arrival, s; NaN until it arrives.
+    rmse_sum : float
+        Sum of the per-period RMSE over the window, rad.
+    periods, saturated : int
+        Periods in the window, and those with a saturated command.
+    """
+
+    t: float
+    target_angles: np.ndarray
+    lower_bound_s: float
+    icr: tuple[float, float]
+    arrival_s: float = math.nan
+    rmse_sum: float = 0.0
+    periods: int = 0
+    saturated: int = 0
+
+
+def arrived(angle: np.ndarray, rate: np.ndarray, goal: np.ndarray, active: np.ndarray) -> bool:
+    """Whether every active wheel is within ``ARRIVAL_ANGLE`` of ``goal`` and at rest."""
+    return bool(
+        np.all(np.abs(angle - goal)[active] <= ARRIVAL_ANGLE)
+        and np.all(np.abs(rate)[active] < ARRIVAL_RATE)
+    )
+
+
+def arrival_step(
+    arrival: Arrival,
+    *,
+    rmse: float,
+    saturated: bool,
+    angle: np.ndarray,
+    rate: np.ndarray,
+    active: np.ndarray,
+    t_end: float,
+) -> Arrival:
+    """``arrival`` after one more period ending at ``t_end`` with true ``angle``/``rate``."""
+    arrival_s = arrival.arrival_s
+    if math.isnan(arrival_s) and arrived(angle, rate, arrival.target_angles, active):
+        arrival_s = round(max(0.0, t_end - arrival.t), 9)
+    return replace(
+        arrival,
+        arrival_s=arrival_s,
+        rmse_sum=arrival.rmse_sum + rmse,
+        periods=arrival.periods + 1,
+        saturated=arrival.saturated + int(saturated),
+    )
+
+
+def arrivals_summary(arrivals: list[Arrival]) -> list[dict]:
+    """Each transition as plain data; ``arrival_s`` is None if it never arrived."""
+    return [
+        {
+            "t": a.t,
+            "target": icr_text(a.icr),
+            "arrival_s": None if math.isnan(a.arrival_s) else a.arrival_s,
+            "lower_bound_s": a.lower_bound_s,
+            # Over the event's window, until the next event.
+            "rmse_mean_deg": math.degrees(a.rmse_sum / a.periods) if a.periods else 0.0,
+            "commands_saturated": a.saturated,
+        }
+        for a in arrivals
+    ]
+
+
+def icr_text(icr: tuple[float, float]) -> str:
+    """An ICR ``(x, y)`` as text, with ∞ for infinite coordinates."""
+    return (
+        "("
+        + ", ".join("∞" if c == math.inf else "-∞" if c == -math.inf else f"{c:g}" for c in icr)
+        + ")"
+    )
