@@ -66,11 +66,12 @@ def _fail(message: str) -> None:
 @contextmanager
 def _user_errors(ctx: click.Context):
     """Turn the project's own input errors into one line on stderr and exit 2."""
+    from .files import OutputError
     from .inputs.config import ConfigError
 
     try:
         yield
-    except ConfigError as err:
+    except (ConfigError, OutputError) as err:
         if ctx.obj and ctx.obj.get("debug"):
             traceback.print_exc()
         _fail(str(err))
@@ -81,13 +82,6 @@ def _user_errors(ctx: click.Context):
         _fail(f"{where}: {err.strerror or err}")
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _attachments(*paths: Path | None) -> tuple[tuple[str, bytes], ...]:
     out = []
     for p in paths:
@@ -96,9 +90,14 @@ def _attachments(*paths: Path | None) -> tuple[tuple[str, bytes], ...]:
     return tuple(out)
 
 
-def _check_output_path(path: Path, option: str) -> None:
-    if path.exists() and path.is_dir():
-        _fail(f"{option} {path}: is a directory; give a file name")
+def _check_outputs(outputs, inputs=()) -> None:
+    """Refuse unsafe outputs before any work (see ``files.check_outputs``)."""
+    from .files import OutputError, check_outputs
+
+    try:
+        check_outputs(outputs, inputs)
+    except OutputError as err:
+        _fail(str(err))
 
 
 class _OneLineErrors(click.Group):
@@ -181,8 +180,9 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
 )
 @click.option(
     "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="MCAP log file [default: runs/<sequence name>_<controller>.mcap].",
+    type=click.Path(),  # a str: a trailing "/" means a directory
+    help="MCAP log file, or a directory for <sequence name>_<controller>.mcap "
+    "[default: runs/<sequence name>_<controller>.mcap].",
 )
 @click.option(
     "--seed",
@@ -194,8 +194,9 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
 @click.option(
     "--summary",
     "summary_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Also write the summary metrics as JSON here.",
+    type=click.Path(),  # a str: a trailing "/" means a directory
+    help="Also write the summary metrics as JSON here (a directory: "
+    "<sequence name>_<controller>.json in it).",
 )
 @click.option(
     "--fault-detection/--no-fault-detection",
@@ -230,16 +231,21 @@ def run(
     SIGTERM: the log then holds every completed period.
     """
     from .experiment import NonFiniteError, RunRequest, default_log_path, execute, summary_json
+    from .files import output_path, write_text
     from .inputs.config import load_sequence
     from .report.reporting import run_table
 
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
     options = _controller_options(controller, saturation, fault_detection)
+    out = output_path(out, default_log_path(seq, controller).name) if out else None
     out = out or default_log_path(seq, controller)
-    _check_output_path(out, "--out")
+    outputs = [("--out", out)]
     if summary_path is not None:
-        _check_output_path(summary_path, "--summary")
+        summary_path = output_path(summary_path, f"{seq.name}_{controller}.json")
+        outputs.append(("--summary", summary_path))
+    _check_outputs(outputs, inputs=(sequence, resolved_rover))
+    replaces = os.path.lexists(out)
     request = RunRequest(
         sequence=seq,
         rover=rover,
@@ -254,11 +260,13 @@ def run(
         try:
             result = execute(request, should_stop=stop)
         except NonFiniteError as err:
-            _fail(f"{sequence}: {err}; the log up to that point is in {out}")
+            where = f"{out} was left as it was" if replaces else f"the log up to then is in {out}"
+            _fail(f"{sequence}: {err}; {where}")
     click.echo(run_table(result.summary))
     click.echo(f"log: {out}")
     if summary_path is not None:
-        _write_text_atomic(summary_path, summary_json(result.summary))
+        with _user_errors(ctx):
+            write_text(summary_path, summary_json(result.summary))
         click.echo(f"summary: {summary_path}")
     if stop():
         click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)
@@ -328,6 +336,7 @@ def compare(
     Example: icrsync compare sm nm
     """
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
+    from .files import write_text
     from .inputs.config import load_sequence, load_suite
     from .report.reporting import comparison_cells, comparison_table, transition_table
 
@@ -348,6 +357,10 @@ def compare(
         for ctrl in dict.fromkeys(controllers)
         for r in range(repeats)
     ]
+    _check_outputs(
+        _compare_outputs(jobs, out_dir, repeats, seed, figures=not no_figures),
+        inputs=[p for path, _, _, rpath in loaded for p in (path, rpath)],
+    )
     results: dict[tuple[str, str], list[dict]] = {}
     logs: dict[str, list[Path]] = {}
     with (
@@ -358,8 +371,7 @@ def compare(
         for path, seq, rover, rpath, ctrl, s in jobs:
             if stop():
                 break
-            suffix = f"_seed{s}" if repeats > 1 else ""
-            out = out_dir / f"{seq.name}_{ctrl}{suffix}.mcap"
+            out = _compare_log(out_dir, seq.name, ctrl, s, repeats)
             request = RunRequest(seq, rover, ctrl, s, {}, out, _attachments(path, rpath))
             try:
                 result = execute(request, should_stop=stop)
@@ -374,10 +386,11 @@ def compare(
     if per_transition:
         click.echo("")
         click.echo(transition_table(results))
-    _write_text_atomic(
-        out_dir / "summary.json",
-        summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),
-    )
+    with _user_errors(ctx):
+        write_text(
+            out_dir / "summary.json",
+            summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),
+        )
     if not no_figures and cells and not stop():
         from .report.plotting import plot_comparison, plot_logs
 
@@ -389,6 +402,27 @@ def compare(
     if stop():
         click.echo("icrsync: interrupted; finished logs are complete", err=True)
         sys.exit(stop.exit_code)
+
+
+def _compare_log(out_dir: Path, name: str, ctrl: str, seed: int, repeats: int) -> Path:
+    suffix = f"_seed{seed}" if repeats > 1 else ""
+    return out_dir / f"{name}_{ctrl}{suffix}.mcap"
+
+
+def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool):
+    """Every file ``compare`` writes: the logs, summary.json and the figures."""
+    from .report.plotting import COMPARISON_FIGURES, FIGURES
+
+    outputs = [
+        ("a log", _compare_log(out_dir, seq.name, ctrl, s, repeats))
+        for _, seq, _, _, ctrl, s in jobs
+    ]
+    outputs.append(("the summary", out_dir / "summary.json"))
+    if figures:
+        outputs += [("a figure", out_dir / f"{stem}.png") for stem in COMPARISON_FIGURES]
+        names = dict.fromkeys(seq.name for _, seq, *_ in jobs)
+        outputs += [("a figure", out_dir / n / f"{f}.png") for n in names for f in FIGURES]
+    return outputs
 
 
 def _shipped(relative: str) -> Path:
@@ -420,15 +454,17 @@ def plot(ctx, logs, out_dir, fmt):
     """
     import warnings
 
+    from .files import OutputError
     from .logs.logio import LogError, LogTruncatedWarning
-    from .report.plotting import PlotError, plot_logs
+    from .report.plotting import FIGURES, PlotError, plot_logs
 
     out_dir = out_dir or logs[0].with_name(logs[0].stem + "_figures")
+    _check_outputs([("a figure", out_dir / f"{stem}.{fmt}") for stem in FIGURES], inputs=logs)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", LogTruncatedWarning)
         try:
             written = plot_logs(list(logs), out_dir, fmt=fmt)
-        except (LogError, PlotError) as err:
+        except (LogError, PlotError, OutputError) as err:
             _fail(str(err))
     for w in caught:
         if issubclass(w.category, LogTruncatedWarning):
@@ -457,8 +493,9 @@ def poles(kv, ka, rate_hz):
 @click.argument("log", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option(
     "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Where the re-run's log goes [default: <log>.rerun.mcap].",
+    type=click.Path(),  # a str: a trailing "/" means a directory
+    help="Where the re-run's log goes, a file or a directory [default: <log>.rerun.mcap]; "
+    "never LOG itself.",
 )
 @click.pass_context
 def rerun(ctx, log, out):
@@ -467,14 +504,16 @@ def rerun(ctx, log, out):
     Exit status 0 when the new log is byte-identical to LOG, 1 when it differs.
     """
     from .experiment import execute, request_from_log
+    from .files import output_path, same_bytes
     from .logs.logio import LogError, read_log
 
     try:
         data = read_log(log)
     except LogError as err:
         _fail(str(err))
-    out = out or log.with_name(log.stem + ".rerun.mcap")
-    _check_output_path(out, "--out")
+    default = log.with_name(log.stem + ".rerun.mcap")
+    out = output_path(out, default.name) if out else default
+    _check_outputs([("--out", out)], inputs=[log])
     with _user_errors(ctx):
         request = request_from_log(data, str(log), out)
     meta_version = data.metadata.get("icrsync.run", {}).get("version")
@@ -487,7 +526,8 @@ def rerun(ctx, log, out):
         result = execute(request, should_stop=stop)
     if stop():
         sys.exit(stop.exit_code)
-    same = log.read_bytes() == out.read_bytes()
+    with _user_errors(ctx):
+        same = same_bytes(log, out)
     click.echo(f"re-ran {request.sequence.name} with {request.controller}, seed {request.seed}")
     click.echo(f"new log: {out} ({result.periods} periods)")
     click.echo("identical: yes" if same else "identical: NO (the logs differ)")
@@ -550,10 +590,10 @@ def _parse_varies(ctx, param, values):
 )
 @click.option(
     "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=click.Path(),  # a str: a trailing "/" means a directory
     default=None,
-    help="Rows of drawn parameters and metrics, .csv or .parquet "
-    "[default: runs/sweep/<sequence name>.csv].",
+    help="Rows of drawn parameters and metrics, .csv or .parquet, or a directory for "
+    "<sequence name>.csv [default: runs/sweep/<sequence name>.csv].",
 )
 @click.option(
     "--logs",
@@ -572,14 +612,19 @@ def sweep(
     Example: icrsync sweep sequences/point_turn.yaml --runs 200 --workers 2
     --vary sensors.angle_noise=0:0.01
     """
+    from .files import output_path
     from .inputs.config import load_sequence
-    from .sweep import SweepError, execute_sweep, interval_table, plan_sweep, write_rows
+    from .sweep import SweepError, check_log_dir, execute_sweep, interval_table, plan_sweep
 
     with _user_errors(ctx):
-        seq, rover, _ = load_sequence(sequence, rover_override=rover_path)
+        seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
     controllers = list(dict.fromkeys(controllers or ("sm", "nm")))
-    out = out or Path("runs/sweep") / f"{seq.name}.csv"
-    _check_output_path(out, "--out")
+    out = output_path(out or "runs/sweep/", f"{seq.name}.csv")
+    inputs = (sequence, resolved_rover)
+    _check_outputs([("--out", out)], inputs=inputs)
+    if logs_dir is not None:
+        with _user_errors(ctx):
+            check_log_dir(logs_dir, seq.name, inputs)
     workers = workers or os.cpu_count() or 1
     try:
         tasks = plan_sweep(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
@@ -597,7 +642,7 @@ def sweep(
                 progress=lambda done, total: bar.update(done - bar.pos),
                 should_stop=stop,
             )
-        write_rows(rows, out)
+        _write_rows_or_keep(rows, out)
     except SweepError as err:
         _fail(str(err))
     click.echo(interval_table(rows))
@@ -605,3 +650,25 @@ def sweep(
     if stop():
         click.echo(f"icrsync: interrupted after {len(rows)} of {len(tasks)} runs", err=True)
         sys.exit(stop.exit_code)
+
+
+def _write_rows_or_keep(rows: list[dict], out: Path) -> None:
+    """Write the rows; if the target fails late, keep them beside it (or in the temp dir)."""
+    import tempfile
+
+    from .files import OutputError
+    from .sweep import write_rows
+
+    try:
+        write_rows(rows, out)
+        return
+    except OutputError as err:
+        failure = err
+    name = f"{out.stem}.rescued-{os.getpid()}{out.suffix or '.csv'}"
+    for folder in (out.parent, Path(tempfile.gettempdir())):
+        try:
+            kept = write_rows(rows, folder / name)
+        except (OutputError, OSError):
+            continue
+        _fail(f"{failure}; the {len(rows)} rows were written to {kept} instead")
+    _fail(f"{failure}; the rows could not be written anywhere")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import difflib
+import io
 import math
 import os
 import re
@@ -45,6 +46,7 @@ from . import __version__
 from .core.controllers import CONTROLLERS
 from .core.model import Rover, Sequence
 from .experiment import NonFiniteError, RunRequest, execute
+from .files import AtomicFile, OutputError
 from .inputs.config import ConfigError, rover_from_dict
 from .logs.recording import rover_to_dict
 from .report.reporting import arrival_ratios, unreached
@@ -53,6 +55,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "VARY_KEYS",
     "SweepError",
+    "check_log_dir",
     "Task",
     "Vary",
     "execute_sweep",
@@ -407,6 +410,36 @@ def plan_sweep(
     return tasks
 
 
+def log_name_pattern(sequence_name: str) -> re.Pattern[str]:
+    """File names :func:`plan_sweep` gives the per-task logs of ``sequence_name``."""
+    return re.compile(re.escape(sequence_name) + r"_run\d+_[A-Za-z0-9]+\.mcap")
+
+
+def check_log_dir(
+    logs: str | os.PathLike[str], sequence_name: str, inputs: Iterable[Any] = ()
+) -> None:
+    """Refuse a ``--logs`` directory that is a file or that would overwrite an input.
+
+    Checking every task's log would cost as much as planning a million runs; an input
+    can only be hit if it sits in ``logs`` under a name of :func:`log_name_pattern`.
+
+    Raises
+    ------
+    OutputError
+        When ``logs`` exists and is not a directory, or an input has a log's name in it.
+    """
+    folder = Path(logs)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(folder, "--logs is not a directory")
+    pattern = log_name_pattern(sequence_name)
+    for src in inputs:
+        if src is None:
+            continue
+        real = Path(os.path.realpath(src))
+        if real.parent == Path(os.path.realpath(folder)) and pattern.fullmatch(real.name):
+            raise OutputError(real, "an input of this sweep would be overwritten by a --logs log")
+
+
 # ---------------------------------------------------------------------------------------
 # One run → one row
 
@@ -733,13 +766,16 @@ def write_rows(rows: list[dict], path: str | os.PathLike[str]) -> Path:
 
     Columns are in the canonical order of the module docstring, a row without a
     column leaving it empty. CSV floats are written with ``repr`` (exact round trip, ``nan``
-    and ``inf`` as such), None as an empty cell. The file is written to
-    ``<path>.part`` and renamed when complete.
+    and ``inf`` as such), None as an empty cell. The file is written to an exclusive
+    temporary file beside ``path`` and renamed when complete
+    (:class:`icrsync_cli.files.AtomicFile`).
 
     Raises
     ------
     SweepError
         Parquet without pyarrow installed.
+    OutputError
+        When ``path`` cannot be written (one line naming it).
     """
     path = Path(path)
     columns = _columns(rows)
@@ -752,22 +788,18 @@ def write_rows(rows: list[dict], path: str | os.PathLike[str]) -> Path:
             raise SweepError(
                 "--out", "writing Parquet needs pyarrow (pip install pyarrow); or give a .csv file"
             ) from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    part = path.with_name(path.name + ".part")
-    try:
+    with AtomicFile(path) as out:  # the old file stays until the new one is complete
         if parquet:
             arrays = {c: _arrow_column(pa, [row.get(c) for row in rows]) for c in columns}
-            pq.write_table(pa.table(arrays), part)
+            pq.write_table(pa.table(arrays), out.file)
         else:
-            with part.open("w", newline="", encoding="utf-8") as f:
-                writer = csv.writer(f)
-                writer.writerow(columns)
-                for row in rows:
-                    writer.writerow([_cell(row.get(c)) for c in columns])
-        os.replace(part, path)
-    finally:
-        if part.exists():
-            part.unlink()
+            text = io.TextIOWrapper(out.file, encoding="utf-8", newline="")
+            writer = csv.writer(text)
+            writer.writerow(columns)
+            for row in rows:
+                writer.writerow([_cell(row.get(c)) for c in columns])
+            text.flush()
+            text.detach()  # AtomicFile closes the binary file
     return path
 
 

@@ -327,9 +327,10 @@ def test_byte_identical_output(tmp_path):
 
 def test_part_file_during_writing(tmp_path):
     path = tmp_path / "sub" / "dir" / "run.mcap"
-    part = tmp_path / "sub" / "dir" / "run.mcap.part"
     with LogWriter(path, META) as w:
-        assert w.part_path == part
+        part = w.part_path  # exclusive, random, beside the target
+        assert part.parent == path.parent and part.name.startswith(".run.mcap.")
+        assert part.name.endswith(".part")
         w.write("/sync", 0.0, {"t": 0.0, "n": [0, 0, 1], "rmse": 0.0})
         assert part.exists()
         assert not path.exists()
@@ -460,7 +461,7 @@ def test_bad_time_raises(tmp_path, t):
 def test_metadata_must_be_strings(tmp_path):
     with pytest.raises(TypeError):
         LogWriter(tmp_path / "run.mcap", {"seed": 7})
-    assert not (tmp_path / "run.mcap.part").exists()
+    assert not list(tmp_path.iterdir())
     with LogWriter(tmp_path / "run.mcap", META) as w:
         with pytest.raises(TypeError):
             w.add_metadata("x", {"a": 1.0})

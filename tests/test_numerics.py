@@ -97,7 +97,7 @@ def test_non_finite_step_stops_with_a_clear_error_and_keeps_the_log(
     out = tmp_path / "poisoned.mcap"
     with pytest.raises(NonFiniteError, match=r"t = 12\.000 s: .*command rate"):
         execute(RunRequest(sequence, rover, "sm", out=out))
-    assert out.is_file() and not (tmp_path / "poisoned.mcap.part").exists()
+    assert out.is_file() and not list(tmp_path.glob("*.part"))
     log = read_log(out)
     assert not log.truncated
     times = [m["t"] for m in log.topics["/steering/actual"]]

@@ -29,12 +29,20 @@ def _long_sequence(tmp_path: Path, duration: float = 2000.0) -> Path:
     return seq
 
 
-def _start_and_wait_for_data(cmd, part: Path, min_bytes: int = 400_000):
+def _temp_files(out: Path) -> list[Path]:
+    """The exclusive temporary files of a log being written to ``out``."""
+    return sorted(out.parent.glob(f".{out.name}.*.part"))
+
+
+def _start_and_wait_for_data(cmd, out: Path, min_bytes: int = 400_000):
+    """Start ``cmd`` and wait until its temporary log beside ``out`` holds data; return
+    the process and that temporary file."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        if part.exists() and part.stat().st_size > min_bytes:
-            return proc
+        parts = _temp_files(out)
+        if parts and parts[0].stat().st_size > min_bytes:
+            return proc, parts[0]
         if proc.poll() is not None:
             pytest.fail(f"run ended before it could be interrupted: {proc.communicate()}")
         time.sleep(0.05)
@@ -57,11 +65,10 @@ def test_signal_stops_run_cleanly_with_a_finished_log(tmp_path, signum, status):
     """Ctrl-C or SIGTERM: exit 130/143, the log is finished, indexed and readable by
     the plain mcap reader, holds every completed period, and no .part is left."""
     out = tmp_path / "long.mcap"
-    part = tmp_path / "long.mcap.part"
     summary = tmp_path / "s.json"
-    proc = _start_and_wait_for_data(
+    proc, part = _start_and_wait_for_data(
         [*EXE, "run", str(_long_sequence(tmp_path)), "--out", str(out), "--summary", str(summary)],
-        part,
+        out,
     )
     proc.send_signal(signum)
     stdout, stderr = proc.communicate(timeout=60)
@@ -80,10 +87,9 @@ def test_sigkill_leaves_a_plottable_partial_log(tmp_path):
     """SIGKILL loses at most the last flush interval; `icrsync plot` reads the
     unfinished log by a linear scan, warns once, and draws what is there."""
     out = tmp_path / "long.mcap"
-    part = tmp_path / "long.mcap.part"
-    proc = _start_and_wait_for_data(
+    proc, part = _start_and_wait_for_data(
         [*EXE, "run", str(_long_sequence(tmp_path)), "--out", str(out)],
-        part,
+        out,
         min_bytes=1_500_000,
     )
     proc.kill()

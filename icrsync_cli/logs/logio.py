@@ -5,9 +5,11 @@ A run log is an MCAP file with profile ``""`` whose channels carry JSON messages
 ``jsonschema``, draft 2020-12). Every message has a ``t`` field, the simulated time
 in seconds, and is logged with ``log_time = publish_time = round(t * 1e9)`` ns.
 
-Writing goes to ``<path>.part``; the file is renamed to ``path`` only once it has
+Writing goes to a temporary file created exclusively beside ``path``
+(:class:`icrsync_cli.files.AtomicFile`); it is renamed to ``path`` only once it has
 been finished (summary, indexes and footer written), so a finished name always
-holds a finished, indexed log. While writing, the current chunk is closed and the
+holds a finished, indexed log, and an existing file or link is never written
+through. While writing, the current chunk is closed and the
 file flushed at least every ``flush_every_s`` of simulated time, so a process that
 is killed loses at most that much; such an unfinished file is still readable with
 :func:`read_log`, which falls back to a linear scan.
@@ -22,6 +24,7 @@ import io
 import json
 import math
 import os
+import stat
 import struct
 import warnings
 from collections import defaultdict
@@ -39,6 +42,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from icrsync_cli import __version__
+from icrsync_cli.files import AtomicFile, OutputError
 
 __all__ = [
     "LIBRARY",
@@ -523,7 +527,8 @@ class LogWriter:
     Parameters
     ----------
     path : str or os.PathLike
-        Final file name. Data go to ``<path>.part`` until the log is finished, then the
+        Final file name. Data go to an exclusive temporary file beside it
+        (``part_path``, ``.<name>.<random>.part``) until the log is finished, then the
         file is renamed (``os.replace``) to ``path``. Parent directories are created.
     metadata : dict of str to str
         Written as the metadata record named :data:`RUN_METADATA_NAME` at open.
@@ -536,8 +541,11 @@ class LogWriter:
         closed and written and the file flushed. Must be > 0 (``math.inf`` disables).
     keep_on_error : bool, optional
         What ``__exit__`` does on an ``Exception``: keep the finished partial log under
-        ``path`` (default) or delete it. On ``KeyboardInterrupt``, ``SystemExit`` and
-        other non-``Exception`` exits the partial log is always kept.
+        ``path`` (default) or delete it. A partial log never replaces a file that
+        existed before: that file is left as it was. An ``OSError`` of the log's own
+        writes (a full disk) deletes the partial log and becomes an ``OutputError``.
+        On ``KeyboardInterrupt``, ``SystemExit`` and other non-``Exception`` exits
+        the partial log is always kept.
 
     Notes
     -----
@@ -559,7 +567,6 @@ class LogWriter:
         run_meta = _check_str_dict("metadata", metadata)
         atts = [(str(name), bytes(data)) for name, data in attachments]
         self.path = Path(path)
-        self.part_path = self.path.with_name(self.path.name + ".part")
         self.flush_every_s = float(flush_every_s)
         self.keep_on_error = keep_on_error
         self._schemas: dict[str, tuple[str, dict]] = {}
@@ -570,8 +577,12 @@ class LogWriter:
         self._closed = False
         self._add = None  # set below: how a message record is added
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.part_path, "wb")  # closed in _finish
+        # An existing log is replaced by a complete one only, never by the partial log
+        # of a run that failed (see __exit__).
+        self._had_target = os.path.lexists(self.path)
+        self._out = AtomicFile(self.path)  # exclusive temporary file beside the target
+        self.part_path = self._out.temp_path
+        self._fh = self._out.file  # closed in _finish
         try:
             self._writer = Writer(
                 self._fh,
@@ -586,9 +597,11 @@ class LogWriter:
                     create_time=0, log_time=0, name=name, media_type=_media_type(name), data=data
                 )
             self._fh.flush()
+        except OSError as err:
+            self._out.discard()
+            raise OutputError(self.path, err.strerror or str(err)) from None
         except BaseException:
-            self._fh.close()
-            self.part_path.unlink(missing_ok=True)
+            self._out.discard()
             raise
 
     # ------------------------------------------------------------------ flushing
@@ -733,7 +746,7 @@ class LogWriter:
         self._writer.add_metadata(name, _check_str_dict(f"metadata {name!r}", data))
 
     def close(self) -> None:
-        """Finish the log and rename ``<path>.part`` to ``path``. Idempotent."""
+        """Finish the log and rename its temporary file to ``path``. Idempotent."""
         if self._closed:
             return
         self._finish(keep=True)
@@ -762,22 +775,22 @@ class LogWriter:
 
     def _finish(self, keep: bool) -> None:
         self._closed = True
-        try:
+        if not keep:
             try:
                 self._writer.finish()
-                self._fh.flush()
-                if keep:
-                    os.fsync(self._fh.fileno())
-            finally:
-                self._fh.close()
+            except Exception:  # pragma: no cover - the file is deleted anyway
+                pass
+            self._out.discard()
+            return
+        try:
+            self._writer.finish()
+        except OSError as err:  # a full disk, typically: the old target stays
+            self._out.discard()
+            raise OutputError(self.path, err.strerror or str(err)) from None
         except BaseException:
-            if not keep:
-                self.part_path.unlink(missing_ok=True)
+            self._out.discard()
             raise
-        if keep:
-            os.replace(self.part_path, self.path)
-        else:
-            self.part_path.unlink(missing_ok=True)
+        self._out.commit()
 
     def __enter__(self) -> LogWriter:
         return self
@@ -785,8 +798,13 @@ class LogWriter:
     def __exit__(self, exc_type, exc, tb) -> bool:
         if exc_type is None:
             self.close()
+        elif issubclass(exc_type, OSError) and exc.filename is None:
+            # A write of this log failed (full disk, I/O error): nothing is renamed.
+            self.abort(keep_partial=False)
+            raise OutputError(self.path, exc.strerror or str(exc)) from None
         elif issubclass(exc_type, Exception):
-            self.abort(keep_partial=self.keep_on_error)
+            # A failed run may leave its partial log only where there was no file.
+            self.abort(keep_partial=self.keep_on_error and not self._had_target)
         else:  # KeyboardInterrupt, SystemExit, ...: keep; the caller reports it
             self.abort(keep_partial=True)
         return False
@@ -900,6 +918,27 @@ def _decode(path: Path, raw: _Raw, truncated: bool) -> LogData:
     return data
 
 
+def _open_regular(path: Path) -> io.BufferedReader:
+    """Open a regular file for reading; refuse FIFOs, devices and sockets without blocking.
+
+    ``O_NONBLOCK`` makes opening a FIFO return at once instead of waiting for a writer,
+    and ``fstat`` judges the file actually opened, not a name that may have changed.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise LogError(f"{path}: is a directory, not a log file")
+        if not stat.S_ISREG(mode):
+            raise LogError(f"{path}: is not a regular file (a FIFO, device or socket); not read")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def read_log(path: str | os.PathLike[str]) -> LogData:
     """Read a run log.
 
@@ -926,7 +965,7 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         If the file does not exist.
     """
     path = Path(path)
-    with open(path, "rb") as f:
+    with _open_regular(path) as f:
         if f.read(len(_MAGIC)) != _MAGIC:
             raise LogError(f"{path}: not an MCAP file (bad magic)")
         size = f.seek(0, io.SEEK_END)

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from icrsync_cli.files import AtomicFile, OutputError
+
 __all__ = ["FIGURES", "COMPARISON_FIGURES", "PlotError", "plot_comparison", "plot_logs"]
 
 FIGURES = ("steering_angles", "steering_rmse", "lateral_forces", "icr_path", "potential_field")
@@ -102,8 +104,18 @@ def _check_format(fmt: str) -> str:
 
 def _save(fig, out_dir: Path, stem: str, fmt: str, dpi: int) -> Path:
     path = out_dir / f"{stem}.{fmt}"
-    fig.savefig(path, format=fmt, dpi=dpi, metadata=_save_metadata(fmt))
+    with AtomicFile(path) as out:  # checked, exclusive, replaces the old file when complete
+        fig.savefig(out.file, format=fmt, dpi=dpi, metadata=_save_metadata(fmt))
     return path
+
+
+def _make_dir(out_dir: Path) -> Path:
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(out_dir, err.strerror or str(err)) from None
+    return out_dir
 
 
 # --------------------------------------------------------------------------- log decoding
@@ -709,8 +721,7 @@ def plot_logs(paths: Sequence[Path], out_dir: Path, fmt: str = "png", dpi: int =
     for r in runs:
         r.show_file = labels.count(r.label) > 1
     matplotlib, Figure = _mpl()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _make_dir(out_dir)
     builders = {
         "steering_angles": lambda: _fig_angles(runs, Figure),
         "steering_rmse": lambda: _fig_rmse(runs, Figure),
@@ -857,8 +868,7 @@ def plot_comparison(
 
     has_pct = any("drive_effort_pct_of_max" in c for c in cells)
     matplotlib, Figure = _mpl()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = _make_dir(out_dir)
     width = max(6.0, 2.0 + 1.2 * len(seqs) * max(1, len(ctrls)) * 0.6)
     written = []
     with matplotlib.rc_context(_rc()):
