@@ -44,7 +44,7 @@ import numpy as np
 
 from . import __version__
 from .core.controllers import CONTROLLERS
-from .core.model import Rover, Sequence
+from .core.model import Plant, Rover, Sequence
 from .experiment import NonFiniteError, RunRequest, execute
 from .files import AtomicFile, OutputError
 from .inputs.config import ConfigError, rover_from_dict
@@ -80,8 +80,17 @@ VARY_KEYS = (
     "contact.lateral_stiffness",
     "contact.longitudinal_stiffness",
     "contact.rolling_resistance",
+    "plant.max_rate_scale",
+    "plant.max_accel_scale",
+    "plant.lag",
+    "plant.backlash",
+    "plant.quantization",
 )
 _FAULT_KEY_RE = re.compile(r"faults\[(\d+)\]\.t")
+#: One wheel's entry of a per-wheel plant key, ``plant.max_accel_scale[2]``.
+_WHEEL_KEY_RE = re.compile(
+    r"(plant\.(?:max_rate_scale|max_accel_scale|lag|backlash|quantization))\[(\d+)\]"
+)
 _FAULT_ANY_RE = re.compile(r"faults\[(.*)\](?:\.(.*))?")
 
 #: Identity columns of a row.
@@ -175,11 +184,18 @@ class Vary:
 
 
 def _is_vary_key(key: str) -> bool:
-    return key in VARY_KEYS or _FAULT_KEY_RE.fullmatch(key) is not None
+    return (
+        key in VARY_KEYS
+        or _FAULT_KEY_RE.fullmatch(key) is not None
+        or _WHEEL_KEY_RE.fullmatch(key) is not None
+    )
 
 
 def _canonical_key(raw: str) -> str:
     key = "".join(raw.split())
+    wheel = _WHEEL_KEY_RE.fullmatch(key)
+    if wheel is not None:
+        return f"{wheel.group(1)}[{int(wheel.group(2))}]"
     m = _FAULT_ANY_RE.fullmatch(key)
     if m is None:
         if key in VARY_KEYS:
@@ -191,7 +207,8 @@ def _canonical_key(raw: str) -> str:
         did = f"; did you mean {hint[0]!r}?" if hint else ""
         raise SweepError(
             key or raw,
-            f"unknown key{did} (keys: {', '.join(VARY_KEYS)}, faults[i].t)",
+            f"unknown key{did} (keys: {', '.join(VARY_KEYS)}, faults[i].t; one wheel of a "
+            "plant key as plant.max_accel_scale[i])",
         )
     index, attr = m.group(1), m.group(2)
     if not index.isdigit():
@@ -290,11 +307,20 @@ def _with_values(rover: Rover, values: dict[str, float], source: str) -> Rover:
     d = rover_to_dict(rover)
     for key, value in values.items():
         m = _FAULT_KEY_RE.fullmatch(key)
+        wheel = _WHEEL_KEY_RE.fullmatch(key)
         if m is not None:
             d["faults"][int(m.group(1))]["t"] = float(value)
+        elif wheel is not None:
+            # One wheel's entry: a single number in the file becomes a per-wheel list.
+            name = wheel.group(1).split(".")[1]
+            plant = d.setdefault("plant", {})
+            entry = plant.get(name, getattr(Plant(), name))
+            entries = list(entry) if isinstance(entry, list) else [entry] * len(d["wheels"])
+            entries[int(wheel.group(2))] = float(value)
+            plant[name] = entries
         else:
             section, name = key.split(".")
-            d[section][name] = float(value)
+            d.setdefault(section, {})[name] = float(value)
     return rover_from_dict(d, source)
 
 
@@ -314,6 +340,13 @@ def _check_ranges(rover: Rover, varies: list[Vary]) -> None:
                 else "has no faults"
             )
             raise SweepError(v.key, f"the rover {have}")
+        wheel = _WHEEL_KEY_RE.fullmatch(v.key)
+        if wheel is not None and int(wheel.group(2)) >= rover.n_wheels:
+            raise SweepError(
+                v.key,
+                f"the rover has {rover.n_wheels} wheels, [0] to [{rover.n_wheels - 1}] "
+                f"({', '.join(rover.wheel_names)})",
+            )
         # Every bound of the rover file is an interval and only fault times interact
         # (with the fault's fixed `until`), so valid ends mean every draw is valid.
         for which, value in (("LO", v.lo), ("HI", v.hi)):

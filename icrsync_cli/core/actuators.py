@@ -90,8 +90,8 @@ def ramp_profile(
         Speed at the start of the period, rad/s.
     target : (N,) ndarray
         Speed the ramp heads for, rad/s.
-    accel : float
-        Ramp acceleration magnitude, rad/s^2.
+    accel : float or (N,) ndarray
+        Ramp acceleration magnitude, rad/s^2 (one per wheel, or one for all).
     T : float
         Period, s.
 
@@ -103,9 +103,14 @@ def ramp_profile(
         Angle covered, rad.
     """
     if _small(rate, target):
+        accels = (
+            accel.tolist()
+            if isinstance(accel, np.ndarray) and accel.shape == rate.shape
+            else [float(accel)] * rate.shape[0]
+        )
         pairs = [
-            _ramp_scalar(r, t, accel, T)
-            for r, t in zip(rate.tolist(), target.tolist(), strict=True)
+            _ramp_scalar(r, t, a, T)
+            for r, t, a in zip(rate.tolist(), target.tolist(), accels, strict=True)
         ]
         return np.array([e for e, _ in pairs]), np.array([d for _, d in pairs])
     diff = target - rate
@@ -302,16 +307,35 @@ def command_infeasible(
     """Which commands the unit cannot follow within one period, (N,) bool.
 
     Infeasible means ``|ω_c| > Omega_max`` or ``|ω_c - ω_n| > A_max T`` (a tiny
-    relative tolerance absorbs rounding).
+    relative tolerance absorbs rounding). ``infeasible_for`` with per-wheel limits.
     """
+    return infeasible_for(command, profile_rate, limits.max_rate, limits.max_accel, T)
+
+
+def infeasible_for(
+    command: np.ndarray,
+    profile_rate: np.ndarray,
+    max_rate: float | np.ndarray,
+    max_accel: float | np.ndarray,
+    T: float,
+) -> np.ndarray:
+    """``command_infeasible`` against limits given per wheel ((N,), rad/s, rad/s^2)."""
     tol = 1e-9
-    fast = limits.max_rate * (1.0 + tol)
-    sharp = limits.max_accel * T * (1.0 + tol) + 1e-15
+    fast = np.broadcast_to(np.asarray(max_rate, dtype=float) * (1.0 + tol), command.shape)
+    sharp = np.broadcast_to(
+        np.asarray(max_accel, dtype=float) * T * (1.0 + tol) + 1e-15, command.shape
+    )
     if _small(command, profile_rate):
         return np.array(
             [
-                abs(c) > fast or abs(c - p) > sharp
-                for c, p in zip(command.tolist(), profile_rate.tolist(), strict=True)
+                abs(c) > f or abs(c - p) > s
+                for c, p, f, s in zip(
+                    command.tolist(),
+                    profile_rate.tolist(),
+                    fast.tolist(),
+                    sharp.tolist(),
+                    strict=True,
+                )
             ],
             dtype=bool,
         )

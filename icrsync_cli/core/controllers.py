@@ -812,7 +812,12 @@ CONTROLLERS = ("sm", "nm", "to")
 
 
 def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller:
-    """Build a controller by its short name: ``sm``, ``nm`` or ``to`` (time-optimal)."""
+    """Build a controller by its short name: ``sm``, ``nm`` or ``to`` (time-optimal).
+
+    The controller is built from ``rover.nominal``: the declared limits, without the
+    simulated plant and faults, which it may learn of only through measurements.
+    """
+    rover = rover.nominal
     if name == "sm":
         return SynchronizedController(rover, mode, SMOptions(**options))
     if name == "to":

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import command_infeasible
+from .actuators import infeasible_for
 from .model import SteeringLimits
 
 #: A transition has arrived when every active wheel is this close to its goal ...
@@ -52,12 +52,18 @@ def true_fit(
 def commands_saturated(
     command: np.ndarray,
     profile_rate: np.ndarray,
-    limits: SteeringLimits,
+    limits: tuple[np.ndarray, np.ndarray],
     T: float,
     active: np.ndarray,
 ) -> bool:
-    """Whether some active wheel's command is infeasible for its unit this period."""
-    return bool((command_infeasible(command, profile_rate, limits, T) & active).any())
+    """Whether some active wheel's command is infeasible for its true unit this period.
+
+    ``command`` is the (N,) command acting on the units (rad/s), ``profile_rate`` the
+    units' profile speeds at the start of the period, ``limits`` the true
+    ``(Omega_max, A_max)`` of each unit ((N,) each).
+    """
+    max_rate, max_accel = limits
+    return bool((infeasible_for(command, profile_rate, max_rate, max_accel, T) & active).any())
 
 
 def motion_peaks(

@@ -8,7 +8,7 @@ frame (x forward, y left, z up), as in the paper's Fig. 3.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -142,8 +142,65 @@ class Fault:
 
 
 @dataclass(frozen=True)
+class Plant:
+    """The true steering units, which differ from the declared ``SteeringLimits``.
+
+    The controller is built from the nominal rover and never reads this; only the
+    simulated plant and sensors do (README, "The plant block"). Every field has the
+    ideal value as its default. A per-wheel field is one number for every wheel, or a
+    tuple with one entry per wheel, in wheel order.
+
+    Attributes
+    ----------
+    max_rate_scale : float or tuple of float
+        True ``Omega_max`` over ``steering.max_rate``, > 0.
+    max_accel_scale : float or tuple of float
+        True ``A_max`` over ``steering.max_accel``, > 0.
+    delay : int
+        Whole control periods between a command and its effect, >= 0.
+    lag : float or tuple of float
+        Time constant of each unit's first-order rate loop, s, >= 0.
+    backlash : float or tuple of float
+        Dead band between the motor and the wheel, rad, >= 0; the angle sensor reads
+        the wheel side.
+    quantization : float or tuple of float
+        Resolution of the measured angle, rad, >= 0 (applied after the noise).
+    """
+
+    max_rate_scale: float | tuple[float, ...] = 1.0
+    max_accel_scale: float | tuple[float, ...] = 1.0
+    delay: int = 0
+    lag: float | tuple[float, ...] = 0.0
+    backlash: float | tuple[float, ...] = 0.0
+    quantization: float | tuple[float, ...] = 0.0
+
+    def per_wheel(self, name: str, n_wheels: int) -> np.ndarray:
+        """Field ``name`` as an (N,) float array (a number is repeated)."""
+        value = getattr(self, name)
+        out = np.array(value, dtype=float)
+        return np.broadcast_to(out, (n_wheels,)).copy() if out.ndim == 0 else out
+
+
+#: Names of the ``plant:`` keys, in file order.
+PLANT_FIELDS = (
+    "max_rate_scale",
+    "max_accel_scale",
+    "delay",
+    "lag",
+    "backlash",
+    "quantization",
+)
+
+#: The ideal plant: what the controller's model assumes.
+IDEAL_PLANT = Plant()
+
+
+@dataclass(frozen=True)
 class Rover:
-    """A validated rover: geometry, steering limits, controller, sensors, contact."""
+    """A validated rover: geometry, steering limits, controller, sensors, contact.
+
+    ``plant`` and ``faults`` are the simulated truth; a controller gets ``nominal``.
+    """
 
     name: str
     wheels: tuple[Wheel, ...]
@@ -152,6 +209,17 @@ class Rover:
     sensors: SensorNoise = field(default_factory=SensorNoise)
     contact: ContactParams = field(default_factory=ContactParams)
     faults: tuple[Fault, ...] = ()
+    plant: Plant = field(default_factory=Plant)
+
+    @property
+    def nominal(self) -> Rover:
+        """The rover as its datasheet declares it: the ideal plant and no faults.
+
+        What every controller and filter is built from.
+        """
+        if self.plant == IDEAL_PLANT and not self.faults:
+            return self
+        return replace(self, plant=IDEAL_PLANT, faults=())
 
     @property
     def n_wheels(self) -> int:

@@ -33,12 +33,15 @@ from .model import ACKERMANN, POINT_TURN, Rover, Sequence, SteeringLimits
 from .plant import (
     ContactModel,
     FaultSchedule,
+    PlantModel,
     PlantState,
+    acting_command,
     contact_model,
     drive_step,
     fault_effects,
     fault_schedule,
     plant_initial,
+    plant_model,
     plant_step,
 )
 from .sensors import measure
@@ -140,6 +143,7 @@ class _Context:
     sequence: Sequence
     positions: np.ndarray
     limits: SteeringLimits
+    plant: PlantModel
     T: float
     periods: int
     faults: FaultSchedule
@@ -201,13 +205,14 @@ def simulate(
         sequence=sequence,
         positions=P,
         limits=rover.steering,
+        plant=plant_model(rover),
         T=T,
         periods=int(round(sequence.duration / T)),
         faults=fault_schedule(rover),
         contact=contact_model(P, rover.contact),
     )
     target = event_target(sequence.events[0].icr, 0.0, 0.0)
-    plant = plant_initial(kin.steering_angles_from_n(P, target.n))
+    plant = plant_initial(kin.steering_angles_from_n(P, target.n), ctx.plant)
     controller.reset(plant.angle.copy(), target)
     run = _Run(plant, target, target.n, np.ones(rover.n_wheels, dtype=bool))
     records: list[StepRecord] = []
@@ -231,13 +236,17 @@ def _period(
     T, t, t_end = ctx.T, k * ctx.T, (k + 1) * ctx.T
     run, fired = _dispatch(ctx, run, controller, t)
     mobility, sensed = fault_effects(ctx.faults, t)
-    measurement = measure(t, run.plant.angle, run.plant.rate, sensed, ctx.rover.sensors, rng)
+    truth = ctx.plant
+    measurement = measure(
+        t, run.plant.angle, run.plant.rate, sensed, ctx.rover.sensors, rng, truth.quantization
+    )
     command, drive = _control(ctx, controller, measurement, run.target)
     active = np.ones_like(run.active) if command.active is None else command.active
-    profile = run.plant.units.profile_rate
-    saturated = commands_saturated(command.rate, profile, ctx.limits, T, active)
+    units = run.plant.units
+    acting = acting_command(run.plant, command.rate)
+    saturated = commands_saturated(acting, units.profile_rate, truth.limits, T, active)
 
-    plant = plant_step(run.plant, command.rate, ctx.limits, T, mobility)
+    plant = plant_step(truth, run.plant, command.rate, T, mobility)
     # The drive speeds act on the wheels as they stand after the steering move.
     contact = drive_step(ctx.contact, plant.angle, drive, run.pose, T)
 
@@ -249,7 +258,7 @@ def _period(
         rmse=rmse,
         saturated=saturated,
         infeasible=command.infeasible,
-        peaks=motion_peaks(run.plant.rate, plant.rate, healthy, T),
+        peaks=motion_peaks(units.rate, plant.units.rate, healthy, T),
         lateral=contact.lateral,
         effort=contact.effort,
         T=T,

@@ -40,6 +40,7 @@ from icrsync_cli.core.model import (
     ControllerGains,
     Event,
     Fault,
+    Plant,
     Rover,
     SensorNoise,
     Sequence,
@@ -83,6 +84,14 @@ MAX_NOISE = 1.0
 MAX_STIFFNESS = 1e9
 MAX_ROLLING_RESISTANCE = 1e6
 MAX_FAULTS = 1000
+MAX_PLANT_SCALE = 10.0
+"""Largest ``plant.*_scale``: the true limit over the declared one."""
+MAX_DELAY = 100
+"""Largest ``plant.delay``, control periods."""
+MAX_LAG = 10.0
+"""Largest ``plant.lag``, s."""
+MAX_PLAY = 0.5
+"""Largest ``plant.backlash`` and ``plant.quantization``, rad."""
 
 MAX_TIME = 1e5
 """Largest event time, fault time and sequence duration, s."""
@@ -561,6 +570,8 @@ def rover_from_dict(data: Any, source: str) -> Rover:
         kwargs["contact"] = _contact(d["contact"], src)
     if "faults" in d:
         kwargs["faults"] = _faults(d["faults"], src, wheels)
+    if "plant" in d:
+        kwargs["plant"] = _plant(d["plant"], src, len(wheels))
     return Rover(name=name, wheels=wheels, steering=steering, **kwargs)
 
 
@@ -701,6 +712,48 @@ def _contact(value: Any, src: str) -> ContactParams:
         ),
     }
     return _build_block(ContactParams, value, src, "contact", validators)
+
+
+def _per_wheel(
+    n_wheels: int, src: str, **bounds: Any
+) -> Callable[[Any, str], float | tuple[float, ...]]:
+    """A validator of one number, or a list of one number per wheel."""
+
+    def check(value: Any, key: str) -> float | tuple[float, ...]:
+        if not isinstance(value, (list, tuple)):
+            return _number(value, src, key, **bounds)
+        if len(value) != n_wheels:
+            raise ConfigError(
+                src,
+                key,
+                f"expected one number for every wheel or a list of {n_wheels} (one per "
+                f"wheel, in wheel order), got a list of {len(value)}",
+            )
+        return tuple(_number(v, src, f"{key}[{i}]", **bounds) for i, v in enumerate(value))
+
+    return check
+
+
+def _whole(value: Any, src: str, key: str, hi: int, unit: str) -> int:
+    _require_number(value, src, key)
+    if not isinstance(value, int):
+        raise ConfigError(src, key, f"must be a whole number of {unit}, got {_describe(value)}")
+    if not 0 <= value <= hi:
+        raise ConfigError(src, key, f"must be >= 0 and <= {hi} {unit}, got {_fmt_num(value)}")
+    return int(value)
+
+
+def _plant(value: Any, src: str, n_wheels: int) -> Plant:
+    scale = {"lo": 0.0, "lo_open": True, "hi": MAX_PLANT_SCALE}
+    validators: dict[str, Validator] = {
+        "max_rate_scale": _per_wheel(n_wheels, src, **scale),
+        "max_accel_scale": _per_wheel(n_wheels, src, **scale),
+        "delay": lambda v, k: _whole(v, src, k, MAX_DELAY, "control periods"),
+        "lag": _per_wheel(n_wheels, src, lo=0.0, hi=MAX_LAG, unit="s"),
+        "backlash": _per_wheel(n_wheels, src, lo=0.0, hi=MAX_PLAY, unit="rad"),
+        "quantization": _per_wheel(n_wheels, src, lo=0.0, hi=MAX_PLAY, unit="rad"),
+    }
+    return _build_block(Plant, value, src, "plant", validators)
 
 
 def _faults(value: Any, src: str, wheels: tuple[Wheel, ...]) -> tuple[Fault, ...]:

@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import __version__
 from ..core import kinematics as kin
-from ..core.model import Rover, Sequence
+from ..core.model import Plant, Rover, Sequence
 from ..core.simulation import StepRecord
 from . import foxglove
 
@@ -67,6 +67,11 @@ def rover_to_dict(rover: Rover) -> dict:
         d["faults"] = [
             {k: v for k, v in dataclasses.asdict(f).items() if v is not None} for f in rover.faults
         ]
+    if rover.plant != Plant():
+        d["plant"] = {
+            k: list(v) if isinstance(v, tuple) else v
+            for k, v in dataclasses.asdict(rover.plant).items()
+        }
     return d
 
 
