@@ -474,6 +474,90 @@ def plot(ctx, logs, out_dir, fmt):
 
 
 @main.command()
+@click.argument("bag", type=click.Path(path_type=Path))
+@click.option(
+    "--rover",
+    "rover_path",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Rover file: wheel names, positions and steering limits.",
+)
+@click.option(
+    "--joints",
+    "topic",
+    default="/joint_states",
+    show_default=True,
+    metavar="TOPIC",
+    help="The sensor_msgs/msg/JointState topic.",
+)
+@click.option(
+    "--joint",
+    "joint_map",
+    multiple=True,
+    metavar="WHEEL=JOINT_NAME",
+    help="Map a wheel to a joint; repeatable [default: the joint named WHEEL, "
+    "WHEEL_steering_joint or WHEEL_steer_joint, any case].",
+)
+@click.option(
+    "--rate-hz",
+    type=click.FloatRange(0, 1000, min_open=True),
+    default=20.0,
+    callback=_finite,
+    show_default=True,
+    help="Resampling rate; gaps over 0.5 s are not bridged.",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="icrsync log (MCAP) of the analysis [default: runs/<bag name>_analysis.mcap].",
+)
+@click.option(
+    "--summary",
+    "summary_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Also write the summary metrics as JSON here.",
+)
+@click.pass_context
+def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
+    """Measure the steering synchronization recorded in BAG (ROS 2).
+
+    BAG is a rosbag2 directory (MCAP or sqlite3 storage) or a bare .mcap file with
+    sensor_msgs/msg/JointState messages. Prints the steering RMSE against the fitted
+    ICR and writes an icrsync log that `icrsync plot` and Foxglove open.
+    Needs the ros2 extra: pip install 'icrsync[ros2]'.
+    """
+    from .analyze import AnalyzeRequest, default_analysis_path, run_analysis
+    from .experiment import summary_json
+    from .inputs.config import load_rover
+    from .logs.ros2bag import BagError, parse_joint_options
+    from .report.reporting import analysis_table
+
+    try:
+        joints = parse_joint_options(joint_map)
+    except ValueError as err:
+        _fail(str(err))
+    with _user_errors(ctx):
+        rover = load_rover(rover_path)
+    out = out or default_analysis_path(bag)
+    _check_output_path(out, "--out")
+    if summary_path is not None:
+        _check_output_path(summary_path, "--summary")
+    if bag.exists() and out.exists() and out.resolve() == bag.resolve():
+        _fail(f"--out {out}: is the bag itself")
+    request = AnalyzeRequest(bag, rover, topic, joints, rate_hz, out, _attachments(rover_path))
+    with _user_errors(ctx):
+        try:
+            summary = run_analysis(request)
+        except BagError as err:
+            _fail(str(err))
+    click.echo(analysis_table(summary))
+    click.echo(f"log: {out}")
+    if summary_path is not None:
+        _write_text_atomic(summary_path, summary_json(summary))
+        click.echo(f"summary: {summary_path}")
+
+
+@main.command()
 @click.argument("kv", type=float)
 @click.argument("ka", type=float)
 @click.option("--rate-hz", type=float, default=5.0, show_default=True)

@@ -200,9 +200,13 @@ class _Run:
         else:
             meta = next((m for m in metadata.values() if "controller" in m), {})
 
-        actual = topics.get("/steering/actual") or []
+        # A recorded robot's log (icrsync analyze) has only what was measured.
+        actual = topics.get("/steering/actual") or topics.get("/steering/measured") or []
         if not actual:
-            raise PlotError(f"{path}: no /steering/actual messages; cannot plot steering angles")
+            raise PlotError(
+                f"{path}: no /steering/actual or /steering/measured messages; "
+                "cannot plot steering angles"
+            )
         width = max(
             (len(m["angle"]) for m in actual if isinstance(m.get("angle"), list)), default=0
         )

@@ -254,3 +254,30 @@ def _table(head: tuple[str, ...], rows: list[tuple[str, ...]], footnote: str) ->
     lines += [fmt.format(*r) for r in rows]
     lines.append(footnote)
     return "\n".join(lines)
+
+
+def analysis_table(summary: dict) -> str:
+    """A short metrics table for the analysis of a recorded bag (``icrsync analyze``)."""
+    joints = ", ".join(f"{w}={j}" for w, j in summary["joints"].items())
+    rows = [
+        ("bag", f"{summary['bag']} ({summary['topic']})"),
+        ("joints", joints),
+        (
+            "analysed",
+            f"{summary['duration_s']:.1f} s at {summary['rate_hz']:g} Hz, "
+            f"{summary['samples_fitted']} of {summary['samples']} points with every joint",
+        ),
+        (
+            "steering RMSE",
+            f"mean {summary['steering_rmse_deg']['mean']:.4f}°, "
+            f"max {summary['steering_rmse_deg']['max']:.4f}°",
+        ),
+        ("RMSE above 0.5°", f"{summary['time_above_0_5_deg_s']:.2f} s"),
+        (
+            "peak rate / accel",
+            f"{summary['limits']['max_rate_ratio']:.3f} Ω_max, "
+            f"{summary['limits']['max_accel_ratio']:.3f} A_max",
+        ),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
