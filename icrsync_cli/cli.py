@@ -146,6 +146,26 @@ def main(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
+_max_log_option = click.option(
+    "--max-log-bytes",
+    type=click.IntRange(1, 2**63 - 1),
+    default=2 * 1000**3,
+    show_default=True,
+    metavar="BYTES",
+    help="Refuse, before it starts, a run whose log is estimated larger than this.",
+)
+
+
+def _check_budget(source, request, max_log_bytes: int) -> None:
+    """One line naming the sequence file when a run's log would be too large."""
+    from .experiment import LogBudgetError, check_log_budget
+
+    try:
+        check_log_budget(request, max_log_bytes)
+    except LogBudgetError as err:
+        _fail(f"{source}: duration: {err}")
+
+
 _rover_option = click.option(
     "--rover",
     "rover_path",
@@ -212,6 +232,7 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
     show_default=True,
     help="Rate of the Foxglove /scene and /rover/path channels (0: none).",
 )
+@_max_log_option
 @click.pass_context
 def run(
     ctx,
@@ -224,6 +245,7 @@ def run(
     summary_path,
     fault_detection,
     scene_hz,
+    max_log_bytes,
 ):
     """Run SEQUENCE (a YAML event sequence) against one controller.
 
@@ -256,9 +278,10 @@ def run(
         attachments=_attachments(sequence, resolved_rover),
         scene_hz=scene_hz,
     )
+    _check_budget(sequence, request, max_log_bytes)
     with _graceful_stop() as stop, _user_errors(ctx):
         try:
-            result = execute(request, should_stop=stop)
+            result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
         except NonFiniteError as err:
             where = f"{out} was left as it was" if replaces else f"the log up to then is in {out}"
             _fail(f"{sequence}: {err}; {where}")
@@ -327,9 +350,19 @@ def _controller_options(controller: str, saturation: str | None, fault_detection
     help="Also print arrival, lower bound, ratio, RMSE and clipped commands per "
     "transition, controllers side by side.",
 )
+@_max_log_option
 @click.pass_context
 def compare(
-    ctx, controllers, sequences, rover_path, out_dir, seed, repeats, no_figures, per_transition
+    ctx,
+    controllers,
+    sequences,
+    rover_path,
+    out_dir,
+    seed,
+    repeats,
+    no_figures,
+    per_transition,
+    max_log_bytes,
 ):
     """Run CONTROLLERS side by side and print a wider Table III.
 
@@ -361,6 +394,9 @@ def compare(
         _compare_outputs(jobs, out_dir, repeats, seed, figures=not no_figures),
         inputs=[p for path, _, _, rpath in loaded for p in (path, rpath)],
     )
+    for path, seq, rover, rpath in loaded:
+        probe = RunRequest(seq, rover, "sm", 0, {}, out_dir, _attachments(path, rpath))
+        _check_budget(path, probe, max_log_bytes)
     results: dict[tuple[str, str], list[dict]] = {}
     logs: dict[str, list[Path]] = {}
     with (
@@ -374,7 +410,7 @@ def compare(
             out = _compare_log(out_dir, seq.name, ctrl, s, repeats)
             request = RunRequest(seq, rover, ctrl, s, {}, out, _attachments(path, rpath))
             try:
-                result = execute(request, should_stop=stop)
+                result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
             except NonFiniteError as err:
                 _fail(f"{path}: {err}")
             results.setdefault((seq.name, ctrl), []).append(result.summary)
@@ -581,8 +617,9 @@ def poles(kv, ka, rate_hz):
     help="Where the re-run's log goes, a file or a directory [default: <log>.rerun.mcap]; "
     "never LOG itself.",
 )
+@_max_log_option
 @click.pass_context
-def rerun(ctx, log, out):
+def rerun(ctx, log, out, max_log_bytes):
     """Re-run LOG from its metadata alone and report whether the result is identical.
 
     Exit status 0 when the new log is byte-identical to LOG, 1 when it differs.
@@ -600,6 +637,7 @@ def rerun(ctx, log, out):
     _check_outputs([("--out", out)], inputs=[log])
     with _user_errors(ctx):
         request = request_from_log(data, str(log), out)
+    _check_budget(log, request, max_log_bytes)
     meta_version = data.metadata.get("icrsync.run", {}).get("version")
     if meta_version != __version__:
         click.echo(
@@ -607,7 +645,7 @@ def rerun(ctx, log, out):
             err=True,
         )
     with _graceful_stop() as stop, _user_errors(ctx):
-        result = execute(request, should_stop=stop)
+        result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
     if stop():
         sys.exit(stop.exit_code)
     with _user_errors(ctx):
@@ -687,18 +725,31 @@ def _parse_varies(ctx, param, values):
     help="Also write one MCAP log per run here (on the workers' "
     "file systems when --scheduler is used).",
 )
+@_max_log_option
 @click.pass_context
 def sweep(
-    ctx, sequence, rover_path, controllers, runs, varies, seed, workers, scheduler, out, logs_dir
+    ctx,
+    sequence,
+    rover_path,
+    controllers,
+    runs,
+    varies,
+    seed,
+    workers,
+    scheduler,
+    out,
+    logs_dir,
+    max_log_bytes,
 ):
     """Run Monte Carlo variations of SEQUENCE and print mean and 95% intervals.
 
     Example: icrsync sweep sequences/point_turn.yaml --runs 200 --workers 2
     --vary sensors.angle_noise=0:0.01
     """
+    from .experiment import RunRequest
     from .files import output_path
     from .inputs.config import load_sequence
-    from .sweep import SweepError, check_log_dir, execute_sweep, interval_table, plan_sweep
+    from .sweep import SweepError, SweepPlan, check_log_dir, execute_sweep, interval_table
 
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
@@ -709,9 +760,10 @@ def sweep(
     if logs_dir is not None:
         with _user_errors(ctx):
             check_log_dir(logs_dir, seq.name, inputs)
+        _check_budget(sequence, RunRequest(seq, rover, "sm", 0, {}, logs_dir), max_log_bytes)
     workers = workers or os.cpu_count() or 1
     try:
-        tasks = plan_sweep(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
+        tasks = SweepPlan(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
         with (
             _graceful_stop() as stop,
             _user_errors(ctx),

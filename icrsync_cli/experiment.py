@@ -25,6 +25,37 @@ class NonFiniteError(RuntimeError):
     """A period produced a non-finite value; the message names the time and quantity."""
 
 
+class LogBudgetError(ValueError):
+    """A run's log would be larger than allowed; refused before the run starts."""
+
+
+DEFAULT_MAX_LOG_BYTES = 2 * 1000**3
+"""Largest estimated log a run may write, bytes (``--max-log-bytes`` raises it)."""
+
+
+def check_log_budget(request: RunRequest, max_log_bytes: int | None = DEFAULT_MAX_LOG_BYTES) -> int:
+    """Refuse a run whose log would exceed ``max_log_bytes``; return the estimate.
+
+    Raises
+    ------
+    LogBudgetError
+        With the estimate, the periods and wheels it comes from, and what to change.
+    """
+    from .logs.recording import estimate_log_bytes
+
+    size = estimate_log_bytes(request.rover, request.sequence, request.scene_hz)
+    size += sum(len(data) for _, data in request.attachments)
+    if max_log_bytes is not None and request.out is not None and size > max_log_bytes:
+        periods = math.ceil(request.sequence.duration * request.rover.controller.rate_hz)
+        raise LogBudgetError(
+            f"the log would be about {size / 1e9:.3g} GB ({periods} periods of "
+            f"{len(request.rover.wheels)} wheels, scene at {request.scene_hz:g} Hz), more "
+            f"than the bound of {max_log_bytes / 1e9:.3g} GB; shorten the duration, lower "
+            "--scene-hz or raise --max-log-bytes"
+        )
+    return size
+
+
 @dataclass(frozen=True)
 class RunRequest:
     """Everything that determines a run.
@@ -78,12 +109,14 @@ def execute(
     request: RunRequest,
     should_stop: Callable[[], bool] | None = None,
     on_period: Callable[[int, int], None] | None = None,
+    max_log_bytes: int | None = DEFAULT_MAX_LOG_BYTES,
 ) -> RunResult:
     """Simulate ``request`` and write its log.
 
-    The log goes to ``<out>.part`` while running and is renamed when finished, also
-    when the run is stopped early (``should_stop``) or fails: a finished log of
-    every completed period is always left under ``out``.
+    The log goes to an exclusive temporary file beside ``out`` while running and is
+    renamed when finished, also when the run is stopped early (``should_stop``): a
+    finished log of every completed period is left under ``out``. A run that fails
+    leaves its partial log only where no file was; an existing one is kept.
 
     Parameters
     ----------
@@ -92,12 +125,16 @@ def execute(
         Polled every period (signal handling lives in the CLI).
     on_period : callable, optional
         ``on_period(done, total)`` progress callback.
+    max_log_bytes : int or None
+        Refuse (:class:`LogBudgetError`, before anything runs) a log estimated larger;
+        None: no bound.
 
     Returns
     -------
     RunResult
         Its ``summary`` has ``interrupted`` set when the run stopped early.
     """
+    check_log_budget(request, max_log_bytes)
     rover, sequence = request.rover, request.sequence
     controller = make_controller(request.controller, rover, sequence.mode, **request.options)
     rng = np.random.default_rng(request.seed)

@@ -35,8 +35,9 @@ import math
 import os
 import re
 import statistics
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,7 @@ __all__ = [
     "METRIC_COLUMNS",
     "VARY_KEYS",
     "SweepError",
+    "SweepPlan",
     "check_log_dir",
     "Task",
     "Vary",
@@ -358,6 +360,77 @@ def _check_ranges(rover: Rover, varies: list[Vary]) -> None:
                 ) from None
 
 
+class SweepPlan:
+    """The tasks of a sweep, drawn lazily: planning costs nothing per run.
+
+    Iterating yields :class:`Task` values ordered by (run, controller); run ``i``'s
+    values are drawn (and its rover validated) only when it is reached, from the one
+    generator in the order of the module docstring, so a plan of a million runs is
+    ready at once and the tasks are the same as :func:`plan_sweep`'s list.
+    ``len(plan)`` is ``runs * len(controllers)``. See :func:`plan_sweep` for the
+    parameters; they are checked here, before anything runs.
+    """
+
+    def __init__(
+        self,
+        sequence: Sequence,
+        rover: Rover,
+        controllers: list[str],
+        runs: int,
+        varies: list[Vary],
+        seed: int,
+        *,
+        logs: Path | None = None,
+        options: dict | None = None,
+    ) -> None:
+        self.controllers = list(dict.fromkeys(controllers))
+        if not self.controllers:
+            raise SweepError("--controller", "give at least one controller")
+        for c in self.controllers:
+            if c not in CONTROLLERS:
+                raise SweepError(
+                    "--controller", f"unknown controller {c!r}; use one of {', '.join(CONTROLLERS)}"
+                )
+        if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+            raise SweepError("--runs", f"must be a whole number >= 1, got {runs!r}")
+        self.runs = int(runs)
+        self.varies = list(varies)
+        _check_ranges(rover, self.varies)
+        self.sequence, self.rover, self.seed = sequence, rover, seed
+        self.logs = None if logs is None else Path(logs)
+        self.options = dict(options or {})
+
+    def __len__(self) -> int:
+        return self.runs * len(self.controllers)
+
+    def __iter__(self):
+        rng = np.random.default_rng(self.seed)
+        width = max(3, len(str(self.runs - 1)))
+        for i in range(self.runs):
+            params = {v.key: float(rng.uniform(v.lo, v.hi)) for v in self.varies}
+            run_seed = int(rng.integers(_SEED_BOUND))
+            try:
+                drawn = (
+                    _with_values(self.rover, params, f"<sweep run {i}>") if params else self.rover
+                )
+            except ConfigError as err:  # not expected after _check_ranges
+                raise SweepError(err.key, f"run {i}: {err.message}") from None
+            for c in self.controllers:
+                log = None
+                if self.logs is not None:
+                    log = self.logs / f"{self.sequence.name}_run{i:0{width}d}_{c}.mcap"
+                yield Task(
+                    run=i,
+                    controller=c,
+                    seed=run_seed,
+                    params=dict(params),
+                    sequence=self.sequence,
+                    rover=drawn,
+                    options=dict(self.options),
+                    log=log,
+                )
+
+
 def plan_sweep(
     sequence: Sequence,
     rover: Rover,
@@ -370,6 +443,8 @@ def plan_sweep(
     options: dict | None = None,
 ) -> list[Task]:
     """Draw every run's parameters and seed and list the tasks, run by run.
+
+    The list of a :class:`SweepPlan` (which the CLI uses, to start at once).
 
     Parameters
     ----------
@@ -400,47 +475,8 @@ def plan_sweep(
         Unknown controller, ``runs < 1``, a key varied twice, a fault index the rover
         does not have, or a range end the rover file would refuse.
     """
-    ctrls = list(dict.fromkeys(controllers))
-    if not ctrls:
-        raise SweepError("--controller", "give at least one controller")
-    for c in ctrls:
-        if c not in CONTROLLERS:
-            raise SweepError(
-                "--controller", f"unknown controller {c!r}; use one of {', '.join(CONTROLLERS)}"
-            )
-    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
-        raise SweepError("--runs", f"must be a whole number >= 1, got {runs!r}")
-    runs = int(runs)
-    varies = list(varies)
-    _check_ranges(rover, varies)
-
-    rng = np.random.default_rng(seed)
-    width = max(3, len(str(runs - 1)))
-    tasks: list[Task] = []
-    for i in range(runs):
-        params = {v.key: float(rng.uniform(v.lo, v.hi)) for v in varies}
-        run_seed = int(rng.integers(_SEED_BOUND))
-        try:
-            drawn = _with_values(rover, params, f"<sweep run {i}>") if params else rover
-        except ConfigError as err:  # not expected after _check_ranges
-            raise SweepError(err.key, f"run {i}: {err.message}") from None
-        for c in ctrls:
-            log = (
-                None if logs is None else Path(logs) / f"{sequence.name}_run{i:0{width}d}_{c}.mcap"
-            )
-            tasks.append(
-                Task(
-                    run=i,
-                    controller=c,
-                    seed=run_seed,
-                    params=dict(params),
-                    sequence=sequence,
-                    rover=drawn,
-                    options=dict(options or {}),
-                    log=log,
-                )
-            )
-    return tasks
+    plan = SweepPlan(sequence, rover, controllers, runs, varies, seed, logs=logs, options=options)
+    return list(plan)
 
 
 def log_name_pattern(sequence_name: str) -> re.Pattern[str]:
@@ -536,7 +572,7 @@ def run_task(task: Task) -> dict:
     row: dict[str, Any] = {"run": task.run, "controller": task.controller, "seed": task.seed}
     row.update(task.params)
     try:
-        summary = execute(request).summary
+        summary = execute(request, max_log_bytes=None).summary  # the CLI checked the budget
     except NonFiniteError as err:
         row.update(dict.fromkeys(METRIC_COLUMNS))
         row["error"] = str(err)
@@ -554,9 +590,15 @@ def _worker_version() -> str:
 # Executing
 
 
-def _row_order(tasks: list[Task]) -> list[int]:
+def _in_row_order(tasks: Iterable[Task]) -> tuple[int, Iterator[tuple[int, Task]]]:
+    """``(total, (rank, task) pairs in (run, controller) order)``; a plan is already
+    in that order and is not materialized."""
+    if isinstance(tasks, SweepPlan):
+        return len(tasks), enumerate(tasks)
+    tasks = list(tasks)
     rank = {c: k for k, c in enumerate(dict.fromkeys(t.controller for t in tasks))}
-    return sorted(range(len(tasks)), key=lambda i: (tasks[i].run, rank[tasks[i].controller]))
+    ordered = sorted(tasks, key=lambda t: (t.run, rank[t.controller]))
+    return len(ordered), enumerate(ordered)
 
 
 def execute_sweep(
@@ -573,7 +615,7 @@ def execute_sweep(
     Parameters
     ----------
     tasks : iterable of Task
-        Usually :func:`plan_sweep`'s list.
+        A :class:`SweepPlan` (drawn as the runs are submitted) or any list of tasks.
     workers : int
         Local worker processes, >= 1; 1 runs in this process without a pool.
         Ignored with ``scheduler`` (the cluster has its own workers).
@@ -602,14 +644,12 @@ def execute_sweep(
         ``workers < 1``, dask missing, or a scheduler that cannot be reached or whose
         workers run another icrsync.
     """
-    tasks = list(tasks)
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise SweepError("--workers", f"must be a whole number >= 1, got {workers!r}")
     if batch is not None and batch < 1:
         raise SweepError("batch", f"must be >= 1, got {batch!r}")
-    order = _row_order(tasks)
+    total, jobs = _in_row_order(tasks)
     results: dict[int, dict] = {}
-    total = len(tasks)
 
     def finished(i: int, row: dict) -> None:
         results[i] = row
@@ -620,33 +660,29 @@ def execute_sweep(
         return should_stop is not None and should_stop()
 
     if scheduler is not None:
-        _run_dask(tasks, order, scheduler, batch, finished, stopping)
+        _run_dask(jobs, scheduler, batch, finished, stopping)
     elif workers == 1 or total <= 1:
-        for i in order:
+        for i, task in jobs:
             if stopping():
                 break
-            finished(i, run_task(tasks[i]))
+            finished(i, run_task(task))
     else:
-        _run_pool(tasks, order, min(int(workers), total), batch, finished, stopping)
-    return normalize_rows([results[i] for i in order if i in results])
+        _run_pool(jobs, min(int(workers), total), batch, finished, stopping)
+    return normalize_rows([results[i] for i in sorted(results)])
 
 
-def _run_pool(tasks, order, workers, batch, finished, stopping) -> None:
+def _run_pool(jobs, workers, batch, finished, stopping) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     chunk = batch or 2 * workers
-    queue = iter(order)
     pending: dict[Any, int] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
 
         def top_up() -> None:
             if len(pending) > chunk:
                 return
-            for _ in range(chunk):
-                i = next(queue, None)
-                if i is None:
-                    return
-                pending[pool.submit(run_task, tasks[i])] = i
+            for i, task in islice(jobs, chunk):
+                pending[pool.submit(run_task, task)] = i
 
         top_up()
         try:
@@ -662,7 +698,7 @@ def _run_pool(tasks, order, workers, batch, finished, stopping) -> None:
                 fut.cancel()
 
 
-def _run_dask(tasks, order, scheduler, batch, finished, stopping) -> None:
+def _run_dask(jobs, scheduler, batch, finished, stopping) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -685,18 +721,14 @@ def _run_dask(tasks, order, scheduler, batch, finished, stopping) -> None:
         _check_workers(client)
         threads = sum(client.nthreads().values()) or 1
         chunk = batch or 2 * threads
-        queue = list(order)
-        pos = 0
         index: dict[str, int] = {}
         ac = as_completed()
 
         def submit() -> None:
-            nonlocal pos
-            part = queue[pos : pos + chunk]
-            pos += len(part)
+            part = list(islice(jobs, chunk))
             if part:
-                futs = client.map(run_task, [tasks[i] for i in part], pure=False)
-                for i, fut in zip(part, futs, strict=True):
+                futs = client.map(run_task, [task for _, task in part], pure=False)
+                for (i, _), fut in zip(part, futs, strict=True):
                     index[fut.key] = i
                 ac.update(futs)
 

@@ -5,9 +5,11 @@ pure core can trust the :mod:`icrsync_cli.core.model` values it receives. Every 
 reported as a :class:`ConfigError` that names the file, the key path (such as
 ``wheels[3].x`` or ``events[7].icr``) and what to fix, on a single line.
 
-Only ``yaml.safe_load`` is used; files are read as bytes and decoded as UTF-8 here, so
-binary input, YAML tags such as ``!!python/object`` and syntax errors all become a
-:class:`ConfigError` rather than some other exception.
+Only PyYAML's safe loader is used, after a size check and a budget scan of nodes and
+depth (:data:`MAX_FILE_BYTES`, :data:`MAX_YAML_NODES`, :data:`MAX_YAML_DEPTH`); files
+are read as bytes and decoded as UTF-8 here, so binary input, YAML tags such as
+``!!python/object`` and syntax errors all become a :class:`ConfigError` rather than
+some other exception.
 
 Units are SI and radians in the body frame (x forward, y left), as in the paper.
 """
@@ -60,8 +62,13 @@ __all__ = [
 # ---------------------------------------------------------------------------------------
 # Bounds. Each one is stated in the error message that enforces it.
 
-MAX_FILE_BYTES = 50 * 1024 * 1024
-"""Largest YAML file read, bytes."""
+MAX_FILE_BYTES = 4 * 1024 * 1024
+"""Largest YAML file read, bytes (checked before parsing; MAX_EVENTS events take ~0.5 MB)."""
+MAX_YAML_NODES = 200_000
+"""Most YAML nodes in one file, aliases counted as the nodes they repeat (checked by a
+fast scan before the file is built: MAX_EVENTS events are about 90,000 nodes)."""
+MAX_YAML_DEPTH = 32
+"""Deepest nesting of YAML mappings and lists (a rover or sequence needs 4)."""
 
 MIN_WHEELS = 3
 MAX_WHEELS = 64
@@ -95,7 +102,8 @@ MAX_PLAY = 0.5
 
 MAX_TIME = 1e5
 """Largest event time, fault time and sequence duration, s."""
-MAX_EVENTS = 100_000
+MAX_EVENTS = 10_000
+"""Most events in a sequence (the paper's have eleven); bounds parsing to seconds."""
 MAX_SPEED = 100.0
 MAX_ICR_COORD = 1e6
 """Largest finite ICR coordinate, m; farther ICRs are written with ``.inf``."""
@@ -315,6 +323,13 @@ def _number(
     if hi is not None and (value >= hi if hi_open else value > hi):
         op = "<" if hi_open else "<="
         raise ConfigError(src, key, f"must be {op} {_fmt_num(hi)}{u}, got {_fmt_num(value)}")
+    return _to_float(value, src, key)
+
+
+def _to_float(value: int | float, src: str, key: str) -> float:
+    """``float(value)``; an integer beyond the float range is an error, not OverflowError."""
+    if isinstance(value, int) and not -_FLOAT_MAX <= value <= _FLOAT_MAX:
+        raise ConfigError(src, key, f"must be a finite number, got {_fmt_num(value)}")
     return float(value)
 
 
@@ -338,6 +353,9 @@ def _require_number(value: Any, src: str, key: str) -> None:
             )
         raise ConfigError(src, key, f"expected a number, got string {_fmt_str(value)}{hint}")
     raise ConfigError(src, key, f"expected a number, got {_describe(value)}")
+
+
+_FLOAT_MAX = int(np.finfo(float).max)  # larger integers have no float value
 
 
 def _string(value: Any, src: str, key: str, what: str = "a string") -> str:
@@ -421,7 +439,7 @@ def _build_block(
 
 
 def _read_yaml(path: str | os.PathLike[str]) -> Any:
-    """Read one YAML document with ``yaml.safe_load``, turning every failure into ConfigError."""
+    """Read one YAML document with the safe loader, turning every failure into ConfigError."""
     src = str(path)
     p = Path(path)
     try:
@@ -458,8 +476,9 @@ def _parse_yaml(raw: bytes, src: str) -> Any:
             f"not a UTF-8 text file (invalid byte 0x{raw[e.start]:02x} at offset {e.start}); "
             "expected a YAML file",
         ) from None
+    _check_budget(text, src)
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.constructor.ConstructorError as e:
         what = "YAML tag not allowed" if "tag" in str(e.problem) else "unsupported YAML"
         raise ConfigError(src, "", _yaml_message(e, what)) from None
@@ -479,6 +498,54 @@ def _parse_yaml(raw: bytes, src: str) -> Any:
     if data is None:
         raise ConfigError(src, "", "file is empty; expected a YAML mapping")
     return data
+
+
+#: PyYAML's safe loader, built on libyaml when available: about eight times faster on a
+#: large sequence file, and the same documents, values and errors.
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _check_budget(text: str, src: str) -> None:
+    """Refuse a document too deep or with too many nodes before it is built.
+
+    The scan runs on the parser's events (libyaml's, when PyYAML has it), which is
+    about a hundred times cheaper than building the objects; an alias counts as every
+    node of what it repeats, so "billion laughs" documents are refused too. Syntax
+    errors are left to the loader, which reports them with their line.
+    """
+    nodes = depth = 0
+    sizes: dict[str, int] = {}  # anchor -> nodes it stands for
+    open_anchors: list[tuple[str | None, int]] = []
+    try:
+        for event in yaml.parse(text, Loader=_SAFE_LOADER):
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                nodes += 1
+                depth += 1
+                open_anchors.append((event.anchor, nodes))
+                if depth > MAX_YAML_DEPTH:
+                    raise ConfigError(
+                        src, "", f"YAML nested more than {MAX_YAML_DEPTH} levels deep"
+                    )
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                depth -= 1
+                anchor, start = open_anchors.pop()
+                if anchor is not None:
+                    sizes[anchor] = nodes - start + 1
+            elif isinstance(event, yaml.ScalarEvent):
+                nodes += 1
+                if event.anchor is not None:
+                    sizes[event.anchor] = 1
+            elif isinstance(event, yaml.AliasEvent):
+                nodes += sizes.get(event.anchor, 1)
+            if nodes > MAX_YAML_NODES:
+                raise ConfigError(
+                    src,
+                    "",
+                    f"more than {MAX_YAML_NODES} YAML nodes (aliases counted as what they "
+                    f"repeat); a sequence has at most {MAX_EVENTS} events",
+                )
+    except yaml.YAMLError:
+        return  # the loader reports it, with its position
 
 
 def _yaml_message(e: yaml.YAMLError, what: str) -> str:
@@ -1043,6 +1110,10 @@ def _icr(value: Any, src: str, key: str, mode: str) -> tuple[float, float]:
     for axis, v in zip("xy", value, strict=True):
         try:
             _require_number(v, src, key)
+        except ConfigError as e:
+            raise ConfigError(src, key, f"{axis} coordinate: {e.message}") from None
+        try:
+            v = _to_float(v, src, key)
         except ConfigError as e:
             raise ConfigError(src, key, f"{axis} coordinate: {e.message}") from None
         if math.isnan(v):

@@ -116,6 +116,53 @@ def run_metadata(
     }
 
 
+# Upper estimates of what a log holds, from logs of 3 to 32 wheels (tests/test_bounds.py
+# checks them against written logs), bytes: one period's messages (fixed, per wheel),
+# one /scene (fixed, per wheel), one /rover/path (fixed, per pose kept).
+_PERIOD_BYTES = (3_000, 500)
+_SCENE_BYTES = (1_500, 1_300)
+_PATH_BYTES = (300, 150)
+_FIXED_BYTES = 64 * 1024  # header, schemas, metadata, summary and indexes
+
+
+def _path_poses(scenes: int, periods_per_scene: float, max_poses: int) -> float:
+    """Poses summed over the /rover/path messages: scene k holds min(max, k*r + 1)."""
+    growing = min(scenes, math.ceil((max_poses - 1) / periods_per_scene))
+    grown = growing * (growing - 1) / 2 * periods_per_scene + growing
+    return grown + (scenes - growing) * max_poses
+
+
+def estimate_log_bytes(
+    rover: Rover, sequence: Sequence, scene_hz: float, max_path_poses: int = 200
+) -> int:
+    """An upper estimate of the size of a run's log, bytes, before it is written.
+
+    Parameters
+    ----------
+    rover, sequence : Rover, Sequence
+        Validated inputs; the periods are ``duration * rate_hz``.
+    scene_hz : float
+        Rate of ``/scene`` and ``/rover/path``, Hz (at most one each per period).
+    max_path_poses : int
+        Bound on the poses of one ``/rover/path`` (:class:`FoxgloveChannels`).
+
+    Returns
+    -------
+    int
+        Bytes, without the attachments (the caller adds their sizes).
+    """
+    n = len(rover.wheels)
+    rate = rover.controller.rate_hz
+    periods = math.ceil(sequence.duration * rate)
+    total = _FIXED_BYTES + periods * (_PERIOD_BYTES[0] + _PERIOD_BYTES[1] * n)
+    if scene_hz > 0:
+        per_scene = max(1.0, rate / scene_hz)  # periods between scenes
+        scenes = min(periods, math.ceil(sequence.duration * scene_hz)) + 1
+        total += scenes * (_SCENE_BYTES[0] + _SCENE_BYTES[1] * n + _PATH_BYTES[0])
+        total += _PATH_BYTES[1] * _path_poses(scenes, per_scene, max_path_poses)
+    return int(total)
+
+
 # ---------------------------------------------------------------------------
 # Messages
 # ---------------------------------------------------------------------------
