@@ -564,6 +564,7 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
     """
     from .analyze import AnalyzeRequest, default_analysis_path, run_analysis
     from .experiment import summary_json
+    from .files import write_text
     from .inputs.config import load_rover
     from .logs.ros2bag import BagError, parse_joint_options
     from .report.reporting import analysis_table
@@ -575,11 +576,8 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
     with _user_errors(ctx):
         rover = load_rover(rover_path)
     out = out or default_analysis_path(bag)
-    _check_output_path(out, "--out")
-    if summary_path is not None:
-        _check_output_path(summary_path, "--summary")
-    if bag.exists() and out.exists() and out.resolve() == bag.resolve():
-        _fail(f"--out {out}: is the bag itself")
+    outputs = [("--out", out)] + ([("--summary", summary_path)] if summary_path else [])
+    _check_outputs(outputs, inputs=(bag, rover_path))
     request = AnalyzeRequest(bag, rover, topic, joints, rate_hz, out, _attachments(rover_path))
     with _user_errors(ctx):
         try:
@@ -589,7 +587,8 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
     click.echo(analysis_table(summary))
     click.echo(f"log: {out}")
     if summary_path is not None:
-        _write_text_atomic(summary_path, summary_json(summary))
+        with _user_errors(ctx):
+            write_text(summary_path, summary_json(summary))
         click.echo(f"summary: {summary_path}")
 
 
