@@ -628,9 +628,11 @@ def rerun(ctx, log, out, max_log_bytes):
     from .logs.logio import LogError, read_log
 
     try:
-        data = read_log(log)
+        data = read_log(log, topics=())  # the metadata and attachments are all it needs
     except LogError as err:
         _fail(str(err))
+    except OSError as err:
+        _fail(f"{log}: cannot read log: {err.strerror or err}")
     default = log.with_name(log.stem + ".rerun.mcap")
     out = output_path(out, default.name) if out else default
     _check_outputs([("--out", out)], inputs=[log])

@@ -9,9 +9,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -189,8 +191,87 @@ def _jsonable(obj):
     return obj
 
 
+#: The controller options a command line can set, with their allowed values. A log's
+#: metadata may hold only these: ``rerun`` refuses anything else, as ``run`` would.
+CONTROLLER_OPTIONS: dict[str, dict[str, tuple]] = {
+    "sm": {
+        "saturation": ("polygon", "paper"),
+        "fault_detection": (True, False),
+        "estimator": (True, False),
+    },
+    "nm": {},
+    "to": {"estimator": (True, False)},
+}
+
+_SEED_RE = re.compile(r"[0-9]{1,19}")
+_MAX_SEED = 2**63 - 1
+_MAX_SCENE_HZ = 1000.0
+
+
+def check_controller(controller: Any, options: Any, source: str, key: str) -> dict:
+    """Validate a controller name and its options as the command line would.
+
+    Raises
+    ------
+    config.ConfigError
+        An unknown controller, options that are not a mapping, an option the
+        controller does not take, or a value of the wrong type (``"no"`` is not
+        ``false``) or outside its choices.
+    """
+    from .inputs.config import ConfigError
+
+    if not isinstance(controller, str) or controller not in CONTROLLER_OPTIONS:
+        shown = repr(controller)[:40]
+        raise ConfigError(
+            source, key, f"unknown controller {shown}; use one of {', '.join(CONTROLLER_OPTIONS)}"
+        )
+    if not isinstance(options, dict):
+        raise ConfigError(source, f"{key}_options", "must be a JSON object")
+    allowed = CONTROLLER_OPTIONS[controller]
+    for name, value in options.items():
+        where = f"{key}_options.{name}"
+        if name not in allowed:
+            takes = ", ".join(allowed) or "no options"
+            raise ConfigError(source, where, f"not an option of {controller} (it takes {takes})")
+        choices = allowed[name]
+        if type(value) is not type(choices[0]) or value not in choices:
+            shown = json.dumps(value)[:40] if isinstance(value, (str, bool, int)) else "a value"
+            raise ConfigError(
+                source, where, f"must be one of {', '.join(map(json.dumps, choices))}, got {shown}"
+            )
+    return dict(options)
+
+
+def _meta_seed(text: str, source: str) -> int:
+    from .inputs.config import ConfigError
+
+    if not _SEED_RE.fullmatch(text) or int(text) > _MAX_SEED:
+        raise ConfigError(
+            source, "metadata.seed", f"must be a whole number in [0, 2**63 - 1], got {text[:40]!r}"
+        )
+    return int(text)
+
+
+def _meta_scene_hz(text: str, source: str) -> float:
+    from .inputs.config import ConfigError
+
+    try:
+        value = float(text) if len(text) <= 40 else math.nan
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= _MAX_SCENE_HZ:  # NaN fails too
+        raise ConfigError(
+            source, "metadata.scene_hz", f"must be a number in [0, 1000] Hz, got {text[:40]!r}"
+        )
+    return value
+
+
 def request_from_log(data, source: str, out: Path | None) -> RunRequest:
     """Rebuild the ``RunRequest`` of a logged run from its metadata alone.
+
+    The metadata is untrusted input: every value goes through the same loaders and
+    bounds as the command line's (:func:`check_controller`, the rover and sequence
+    validators, seeds and rates), and its JSON through ``logio.decode_json``.
 
     Parameters
     ----------
@@ -204,10 +285,10 @@ def request_from_log(data, source: str, out: Path | None) -> RunRequest:
     Raises
     ------
     config.ConfigError
-        When the metadata is missing or does not validate.
+        When the metadata is missing or does not validate; one line naming the key.
     """
-    from .inputs.config import ConfigError, rover_from_dict, sequence_from_dict
-    from .logs.logio import RUN_METADATA_NAME
+    from .inputs.config import MAX_FILE_BYTES, ConfigError, rover_from_dict, sequence_from_dict
+    from .logs.logio import RUN_METADATA_NAME, decode_json
     from .logs.recording import decode_infinities
 
     meta = data.metadata.get(RUN_METADATA_NAME)
@@ -215,20 +296,30 @@ def request_from_log(data, source: str, out: Path | None) -> RunRequest:
         raise ConfigError(
             source, "", f"no '{RUN_METADATA_NAME}' metadata record; not an icrsync log"
         )
-    required = ("controller", "seed", "rover", "sequence")
-    for key in required:
+    for key in ("controller", "seed", "rover", "sequence"):
         if key not in meta:
             raise ConfigError(source, f"metadata.{key}", "missing")
-    try:
-        rover_dict = decode_infinities(json.loads(meta["rover"]))
-        sequence_dict = decode_infinities(json.loads(meta["sequence"]))
-        options = json.loads(meta.get("controller_options", "{}"))
-        seed = int(meta["seed"])
-        scene_hz = float(meta.get("scene_hz", "1.0"))
-    except (ValueError, TypeError) as err:
-        raise ConfigError(source, "metadata", f"unreadable: {err}") from None
-    rover = rover_from_dict(rover_dict, f"{source} (metadata.rover)")
-    sequence = sequence_from_dict(sequence_dict, f"{source} (metadata.sequence)", rover)
+
+    def parsed(key: str, default: str | None = None) -> Any:
+        try:
+            return decode_json(meta.get(key, default), max_bytes=MAX_FILE_BYTES)
+        except ValueError as err:
+            raise ConfigError(source, f"metadata.{key}", f"unreadable JSON: {err}") from None
+
+    options = check_controller(
+        meta["controller"], parsed("controller_options", "{}"), source, "metadata.controller"
+    )
+    seed = _meta_seed(meta["seed"], source)
+    scene_hz = _meta_scene_hz(meta.get("scene_hz", "1.0"), source)
+    rover = rover_from_dict(decode_infinities(parsed("rover")), f"{source} (metadata.rover)")
+    sequence = sequence_from_dict(
+        decode_infinities(parsed("sequence")), f"{source} (metadata.sequence)", rover
+    )
+    attachments = tuple(data.attachments.items())
+    if len(attachments) > 8 or any(len(blob) > MAX_FILE_BYTES for _, blob in attachments):
+        raise ConfigError(
+            source, "attachments", f"more than 8, or one larger than {MAX_FILE_BYTES} bytes"
+        )
     return RunRequest(
         sequence=sequence,
         rover=rover,
@@ -236,6 +327,6 @@ def request_from_log(data, source: str, out: Path | None) -> RunRequest:
         seed=seed,
         options=options,
         out=out,
-        attachments=tuple(data.attachments.items()),
+        attachments=attachments,
         scene_hz=scene_hz,
     )

@@ -52,6 +52,7 @@ __all__ = [
     "LogError",
     "LogTruncatedWarning",
     "LogWriter",
+    "decode_json",
     "encode_message",
     "read_log",
     "register_schema",
@@ -838,84 +839,223 @@ class LogData:
     log_times: dict[str, list[int]] = field(default_factory=dict)
 
 
-class _Raw:
-    """Records collected from a file before decoding."""
+MAX_MESSAGE_BYTES = 4 * 1024 * 1024
+"""Largest JSON message or metadata value decoded, bytes (a /scene is ~50 KB)."""
+MAX_JSON_DEPTH = 32
+"""Deepest nesting of a decoded JSON value (the log contract needs 3)."""
+_MAX_INT_DIGITS = 309  # wider integers have no float value
+_FLOAT_MAX = float(np.finfo(float).max)
 
-    def __init__(self) -> None:
+
+def _json_int(text: str) -> int | float:
+    if len(text.lstrip("-")) >= _MAX_INT_DIGITS:
+        raise ValueError(f"integer of {len(text.lstrip('-'))} digits is out of range")
+    return int(text)
+
+
+def _json_constant(name: str):
+    raise ValueError(f"{name} is not JSON (the writer writes null)")
+
+
+_bounded_decoder = json.JSONDecoder(parse_int=_json_int, parse_constant=_json_constant)
+
+
+def _depth_problem(value: Any, limit: int) -> str | None:
+    """Walk a decoded value without recursion; say what is wrong with its shape."""
+    stack = [(value, 1)]
+    while stack:
+        v, depth = stack.pop()
+        if isinstance(v, dict):
+            items = v.values()
+        elif isinstance(v, list):
+            items = v
+        elif isinstance(v, float) and not math.isfinite(v):
+            return "a number out of range"
+        else:
+            continue
+        if depth > limit:
+            return f"nested more than {limit} levels deep"
+        stack.extend((x, depth + 1) for x in items if isinstance(x, (dict, list, float)))
+    return None
+
+
+def decode_json(data: bytes | str, max_bytes: int = MAX_MESSAGE_BYTES, walk: bool = True) -> Any:
+    """Decode untrusted JSON with bounds on size, depth and numbers.
+
+    ``walk=False`` leaves out the walk that checks depth and float range (the
+    decoder's own recursion limit still ends any nesting): messages are checked by
+    their schema instead, which is cheaper.
+
+    Raises
+    ------
+    ValueError
+        Larger than ``max_bytes``, not JSON, nested deeper than :data:`MAX_JSON_DEPTH`,
+        an integer or a number beyond the float range, or a NaN/Infinity token.
+    """
+    if len(data) > max_bytes:
+        raise ValueError(f"larger than {max_bytes} bytes")
+    try:
+        text = data.decode("utf-8") if isinstance(data, (bytes, bytearray, memoryview)) else data
+        value = _bounded_decoder.decode(text)
+    except RecursionError:
+        raise ValueError(f"nested more than {MAX_JSON_DEPTH} levels deep") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"not UTF-8 ({e.reason})") from None
+    problem = _depth_problem(value, MAX_JSON_DEPTH) if walk else None
+    if problem is not None:
+        raise ValueError(problem)
+    return value
+
+
+def _schema_problem(value: Any, schema: Mapping[str, Any], where: str) -> str | None:
+    """What in ``value`` the (subset of) JSON Schema of :data:`SCHEMAS` refuses."""
+    kinds = schema.get("type")
+    kinds = [kinds] if isinstance(kinds, str) else list(kinds or [])
+    ok = not kinds
+    for kind in kinds:
+        if kind == "number":
+            ok = isinstance(value, int) and not isinstance(value, bool)
+            ok = ok or (isinstance(value, float) and math.isfinite(value))
+        elif kind == "null":
+            ok = value is None
+        elif kind == "string":
+            ok = isinstance(value, str)
+        elif kind == "boolean":
+            ok = isinstance(value, bool)
+        elif kind == "array":
+            ok = isinstance(value, list)
+        elif kind == "object":
+            ok = isinstance(value, dict)
+        if ok:
+            break
+    if not ok:
+        return f"{where} must be {' or '.join(kinds)}, got {type(value).__name__}"
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if "minimum" in schema and value < schema["minimum"]:
+            return f"{where} must be >= {schema['minimum']}"
+    if "enum" in schema and value not in schema["enum"]:
+        return f"{where} must be one of {', '.join(map(str, schema['enum']))}"
+    if isinstance(value, list):
+        if not schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", len(value)):
+            return f"{where} has {len(value)} items"
+        items = schema.get("items")
+        if items:
+            for k, item in enumerate(value):
+                problem = _schema_problem(item, items, f"{where}[{k}]")
+                if problem:
+                    return problem
+    if isinstance(value, dict):
+        for key in schema.get("required", ()):
+            if key not in value:
+                return f"{where}.{key} is missing" if where else f"field {key!r} is missing"
+        for key, sub in schema.get("properties", {}).items():
+            if key in value:
+                problem = _schema_problem(value[key], sub, f"{where}.{key}" if where else key)
+                if problem:
+                    return problem
+    return None
+
+
+class _Collector:
+    """Decodes and checks messages as they are read, keeping only what is asked for."""
+
+    def __init__(self, path: Path, truncated: bool, topics: Iterable[str] | None) -> None:
+        self.path = path
+        self.data = LogData(truncated=truncated)
+        self.wanted = None if topics is None else set(topics)
         self.channels: dict[int, Channel] = {}
-        self.messages: list[Message] = []
-        self.metadata: list[Metadata] = []
-        self.attachments: list[Attachment] = []
+        self.count = 0
+
+    def channel(self, ch: Channel) -> None:
+        self.channels[ch.id] = ch
+        if ch.message_encoding == MESSAGE_ENCODING and self._wants(ch.topic):
+            self.data.topics.setdefault(ch.topic, [])
+            self.data.log_times.setdefault(ch.topic, [])
+
+    def _wants(self, topic: str) -> bool:
+        return self.wanted is None or topic in self.wanted
+
+    def message(self, m: Message) -> None:
+        self.count += 1
+        ch = self.channels.get(m.channel_id)
+        if ch is None or ch.message_encoding != MESSAGE_ENCODING or not self._wants(ch.topic):
+            return
+        try:
+            msg = decode_json(m.data, walk=False)
+        except ValueError as e:
+            self._fail(ch.topic, m.log_time, f"is not valid JSON: {e}")
+        if not isinstance(msg, dict):
+            self._fail(ch.topic, m.log_time, f"is JSON {type(msg).__name__}, not an object")
+        known = SCHEMAS.get(ch.topic)
+        if known is not None:
+            problem = _schema_problem(msg, known[1], "")
+            if problem:
+                self._fail(ch.topic, m.log_time, f"does not match its schema: {problem}")
+        self.data.topics[ch.topic].append(msg)
+        self.data.log_times[ch.topic].append(m.log_time)
+
+    def _fail(self, topic: str, log_time: int, what: str):
+        raise LogError(f"{self.path}: message on {topic} at log time {log_time / 1e9:.9f} s {what}")
+
+    def record(self, rec: Metadata | Attachment) -> None:
+        if isinstance(rec, Metadata):
+            self.data.metadata[rec.name] = dict(rec.metadata)
+        else:
+            self.data.attachments[rec.name] = bytes(rec.data)
+
+    def sort(self) -> None:
+        """Order each topic by log time (stable: file order within a time)."""
+        for topic, msgs in self.data.topics.items():
+            lts = self.data.log_times[topic]
+            if any(a > b for a, b in zip(lts, lts[1:], strict=False)):
+                order = sorted(range(len(lts)), key=lts.__getitem__)
+                self.data.topics[topic] = [msgs[i] for i in order]
+                self.data.log_times[topic] = [lts[i] for i in order]
 
 
-def _read_indexed(f: io.BufferedReader, size: int) -> _Raw | None:
-    """Read a finished file through its summary; None if it is unfinished."""
+def _read_indexed(f: io.BufferedReader, size: int, out: _Collector) -> bool:
+    """Read a finished file through its summary; False if it is unfinished."""
     if size < 2 * len(_MAGIC):
-        return None
+        return False
     f.seek(size - len(_MAGIC))
     if f.read(len(_MAGIC)) != _MAGIC:
-        return None
+        return False
     f.seek(0)
-    raw = _Raw()
     reader = make_reader(f, validate_crcs=True)
     summary = reader.get_summary()
     if summary is None:
-        return None
-    raw.channels.update(summary.channels)
-    for _schema, channel, message in reader.iter_messages(log_time_order=True):
-        raw.channels.setdefault(channel.id, channel)
-        raw.messages.append(message)
-    raw.metadata.extend(reader.iter_metadata())
-    raw.attachments.extend(reader.iter_attachments())
-    return raw
+        return False
+    for ch in sorted(summary.channels.values(), key=lambda c: c.id):
+        out.channel(ch)
+    if out.wanted is None or out.wanted:
+        for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.id not in out.channels:
+                out.channel(channel)
+            out.message(message)
+    for rec in chain(reader.iter_metadata(), reader.iter_attachments()):
+        out.record(rec)
+    return True
 
 
-def _read_linear(f: io.BufferedReader) -> tuple[_Raw, bool]:
-    """Scan records from the start; return what was read and whether it was complete."""
+def _read_linear(f: io.BufferedReader, out: _Collector) -> bool:
+    """Scan records from the start into ``out``; return whether the file was complete."""
     f.seek(0)
-    raw = _Raw()
     try:
         for record in StreamReader(f, validate_crcs=True).records:
             if isinstance(record, Message):
-                raw.messages.append(record)
+                out.message(record)
             elif isinstance(record, Channel):
-                raw.channels[record.id] = record
-            elif isinstance(record, Metadata):
-                raw.metadata.append(record)
-            elif isinstance(record, Attachment):
-                raw.attachments.append(record)
+                out.channel(record)
+            elif isinstance(record, (Metadata, Attachment)):
+                out.record(record)
         # StreamReader stops normally only after the footer and the closing magic.
         complete = True
-    except Exception:  # any error ends a truncated file: keep the prefix
+    except LogError:
+        raise
+    except Exception:  # any other error ends a truncated file: keep the prefix
         complete = False
-    raw.messages.sort(key=lambda m: m.log_time)  # stable: file order within a time
-    return raw, complete
-
-
-def _decode(path: Path, raw: _Raw, truncated: bool) -> LogData:
-    data = LogData(truncated=truncated)
-    for md in raw.metadata:
-        data.metadata[md.name] = dict(md.metadata)
-    for att in raw.attachments:
-        data.attachments[att.name] = bytes(att.data)
-    for ch in sorted(raw.channels.values(), key=lambda c: c.id):
-        if ch.message_encoding == MESSAGE_ENCODING:
-            data.topics.setdefault(ch.topic, [])
-            data.log_times.setdefault(ch.topic, [])
-    loads = json.loads
-    for m in raw.messages:
-        ch = raw.channels.get(m.channel_id)
-        if ch is None or ch.message_encoding != MESSAGE_ENCODING:
-            continue
-        try:
-            msg = loads(m.data)
-        except ValueError as e:
-            raise LogError(
-                f"{path}: message on {ch.topic} at log_time {m.log_time} ns is not valid JSON: {e}"
-            ) from e
-        data.topics[ch.topic].append(msg)
-        data.log_times[ch.topic].append(m.log_time)
-    return data
+    out.sort()
+    return complete
 
 
 def _open_regular(path: Path) -> io.BufferedReader:
@@ -939,18 +1079,24 @@ def _open_regular(path: Path) -> io.BufferedReader:
         raise
 
 
-def read_log(path: str | os.PathLike[str]) -> LogData:
-    """Read a run log.
+def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> LogData:
+    """Read a run log, as untrusted input.
 
     A finished file is read through its index. An unfinished or truncated one (no
     footer, or an error midway) is read by a linear scan that keeps every record
     decoded before the damage; then one :class:`LogTruncatedWarning` is emitted and
-    ``truncated`` is set.
+    ``truncated`` is set. Messages are decoded as they are read (:func:`decode_json`:
+    size, depth and number bounds), must be JSON objects, and those of the topics of
+    :data:`SCHEMAS` must match their schema. FIFOs, devices and sockets are refused
+    before they are opened for reading.
 
     Parameters
     ----------
     path : str or os.PathLike
         The MCAP file.
+    topics : iterable of str, optional
+        Decode only these topics' messages (``()``: metadata and attachments only);
+        None decodes every topic.
 
     Returns
     -------
@@ -960,7 +1106,8 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
     Raises
     ------
     LogError
-        If the file is not MCAP (bad magic) or a message is not valid JSON.
+        If the file is not a regular MCAP file, or a message is malformed (the message
+        names the topic and the log time).
     FileNotFoundError
         If the file does not exist.
     """
@@ -969,22 +1116,23 @@ def read_log(path: str | os.PathLike[str]) -> LogData:
         if f.read(len(_MAGIC)) != _MAGIC:
             raise LogError(f"{path}: not an MCAP file (bad magic)")
         size = f.seek(0, io.SEEK_END)
+        out = _Collector(path, False, topics)
         try:
-            raw = _read_indexed(f, size)
+            indexed = _read_indexed(f, size, out)
+        except LogError:
+            raise
         except Exception:  # a damaged index: fall back to a scan
-            raw = None
-        truncated = False
-        if raw is None:
-            raw, complete = _read_linear(f)
-            truncated = not complete
-    if truncated:
+            indexed = False
+        if not indexed:
+            out = _Collector(path, False, topics)
+            out.data.truncated = not _read_linear(f, out)
+    if out.data.truncated:
         warnings.warn(
-            f"{path}: log is unfinished or truncated; read {len(raw.messages)} messages "
-            "by a linear scan",
+            f"{path}: log is unfinished or truncated; read {out.count} messages by a linear scan",
             LogTruncatedWarning,
             stacklevel=2,
         )
-    return _decode(path, raw, truncated)
+    return out.data
 
 
 def topic_array(data: LogData, topic: str, field: str) -> np.ndarray:

@@ -329,6 +329,18 @@ def _seq_icr(e: Mapping[str, Any]) -> tuple[float, float]:
     return math.nan, math.nan
 
 
+#: The topics the figures read (``_Run``); the others are not decoded.
+_TOPICS = (
+    "/steering/actual",
+    "/steering/measured",
+    "/sync",
+    "/icr/plan",
+    "/contact/forces",
+    "/events",
+    "/icr/target",
+)
+
+
 def _load(path: Path) -> _Run:
     from icrsync_cli.logs.logio import LogError, read_log
 
@@ -336,7 +348,7 @@ def _load(path: Path) -> _Run:
     try:
         # A truncated log is plotted as far as it goes; its LogTruncatedWarning is
         # left to the caller (the CLI reports it).
-        data = read_log(path)
+        data = read_log(path, topics=_TOPICS)  # decode only what the figures use
     except FileNotFoundError as e:
         raise PlotError(f"{path}: no such log file") from e
     except LogError as e:
