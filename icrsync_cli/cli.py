@@ -562,9 +562,9 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
     ICR and writes an icrsync log that `icrsync plot` and Foxglove open.
     Needs the ros2 extra: pip install 'icrsync[ros2]'.
     """
-    from .analyze import AnalyzeRequest, default_analysis_path, run_analysis
+    from .analyze import AnalyzeRequest, bag_name, default_analysis_path, run_analysis
     from .experiment import summary_json
-    from .files import write_text
+    from .files import output_path, write_text
     from .inputs.config import load_rover
     from .logs.ros2bag import BagError, parse_joint_options
     from .report.reporting import analysis_table
@@ -575,9 +575,17 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
         _fail(str(err))
     with _user_errors(ctx):
         rover = load_rover(rover_path)
-    out = out or default_analysis_path(bag)
-    outputs = [("--out", out)] + ([("--summary", summary_path)] if summary_path else [])
-    _check_outputs(outputs, inputs=(bag, rover_path))
+    default = default_analysis_path(bag)
+    out = output_path(out, default.name) if out else default
+    outputs = [("--out", out)]
+    if summary_path is not None:
+        summary_path = output_path(summary_path, f"{bag_name(bag)}_analysis.json")
+        outputs.append(("--summary", summary_path))
+    try:  # the bag's own files are inputs: --out must not overwrite one
+        bag_files = list(bag.iterdir()) if bag.is_dir() else [bag]
+    except OSError:
+        bag_files = [bag]  # unreadable: the reader reports it
+    _check_outputs(outputs, inputs=[rover_path, *bag_files])
     request = AnalyzeRequest(bag, rover, topic, joints, rate_hz, out, _attachments(rover_path))
     with _user_errors(ctx):
         try:
