@@ -394,3 +394,23 @@ def test_as_a_subprocess(jittered, tmp_path):
     )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "nope" in result.stderr
+
+
+def test_out_must_not_be_the_bag(tmp_path):
+    bag = _small_bag(tmp_path / "bag")
+    bare = next(bag.glob("*.mcap"))
+    before = bare.read_bytes()
+    for target in (bare, bag / "metadata.yaml"):
+        result = CliRunner().invoke(
+            main,
+            [
+                "analyze",
+                str(bag if target.name.endswith("yaml") else bare),
+                "--rover",
+                str(EXOMARS),
+                "--out",
+                str(target),
+            ],
+        )
+        assert result.exit_code == 2 and "input" in result.stderr, result.stderr
+    assert bare.read_bytes() == before
