@@ -156,6 +156,28 @@ _max_log_option = click.option(
 )
 
 
+_log_format_option = click.option(
+    "--format",
+    "log_format",
+    type=click.Choice(["mcap", "ros2"]),
+    default="mcap",
+    show_default=True,
+    help="mcap: icrsync's JSON log (plot, rerun, Foxglove); ros2: a rosbag2 directory "
+    "(MCAP storage) of CDR ROS 2 messages for ROS tools (pip install 'icrsync[ros2]').",
+)
+
+
+def _bag_out(path: Path) -> Path:
+    """A ``--format ros2`` output directory, refused now if it holds anything but a bag."""
+    from .logs.ros2record import check_bag_output
+
+    try:
+        check_bag_output(path)
+    except OSError as err:
+        _fail(f"{path}: {err.strerror}")
+    return path
+
+
 def _check_budget(source, request, max_log_bytes: int) -> None:
     """One line naming the sequence file when a run's log would be too large."""
     from .experiment import LogBudgetError, check_log_budget
@@ -233,6 +255,7 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
     help="Rate of the Foxglove /scene and /rover/path channels (0: none).",
 )
 @_max_log_option
+@_log_format_option
 @click.pass_context
 def run(
     ctx,
@@ -246,6 +269,7 @@ def run(
     fault_detection,
     scene_hz,
     max_log_bytes,
+    log_format,
 ):
     """Run SEQUENCE (a YAML event sequence) against one controller.
 
@@ -260,9 +284,12 @@ def run(
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
     options = _controller_options(controller, saturation, fault_detection)
+    bag = Path(out) if out else default_log_path(seq, controller).with_suffix("")
     out = output_path(out, default_log_path(seq, controller).name) if out else None
     out = out or default_log_path(seq, controller)
     outputs = [("--out", out)]
+    if log_format == "ros2":  # --out names the bag directory
+        out, outputs = _bag_out(bag), []
     if summary_path is not None:
         summary_path = output_path(summary_path, f"{seq.name}_{controller}.json")
         outputs.append(("--summary", summary_path))
@@ -277,6 +304,7 @@ def run(
         out=out,
         attachments=_attachments(sequence, resolved_rover),
         scene_hz=scene_hz,
+        log_format=log_format,
     )
     _check_budget(sequence, request, max_log_bytes)
     with _graceful_stop() as stop, _user_errors(ctx):
@@ -351,6 +379,7 @@ def _controller_options(controller: str, saturation: str | None, fault_detection
     "transition, controllers side by side.",
 )
 @_max_log_option
+@_log_format_option
 @click.pass_context
 def compare(
     ctx,
@@ -363,6 +392,7 @@ def compare(
     no_figures,
     per_transition,
     max_log_bytes,
+    log_format,
 ):
     """Run CONTROLLERS side by side and print a wider Table III.
 
@@ -390,10 +420,14 @@ def compare(
         for ctrl in dict.fromkeys(controllers)
         for r in range(repeats)
     ]
+    bags = log_format == "ros2"
     _check_outputs(
-        _compare_outputs(jobs, out_dir, repeats, seed, figures=not no_figures),
+        _compare_outputs(jobs, out_dir, repeats, seed, figures=not no_figures, logs=not bags),
         inputs=[p for path, _, _, rpath in loaded for p in (path, rpath)],
     )
+    if bags:
+        for _, seq, _, _, ctrl, s in jobs:
+            _bag_out(_compare_log(out_dir, seq.name, ctrl, s, repeats).with_suffix(""))
     for path, seq, rover, rpath in loaded:
         probe = RunRequest(seq, rover, "sm", 0, {}, out_dir, _attachments(path, rpath))
         _check_budget(path, probe, max_log_bytes)
@@ -408,7 +442,10 @@ def compare(
             if stop():
                 break
             out = _compare_log(out_dir, seq.name, ctrl, s, repeats)
-            request = RunRequest(seq, rover, ctrl, s, {}, out, _attachments(path, rpath))
+            out = out.with_suffix("") if bags else out
+            request = RunRequest(
+                seq, rover, ctrl, s, {}, out, _attachments(path, rpath), log_format=log_format
+            )
             try:
                 result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
             except NonFiniteError as err:
@@ -431,7 +468,7 @@ def compare(
         from .report.plotting import plot_comparison, plot_logs
 
         written = plot_comparison(cells, out_dir)
-        for name, paths in logs.items():
+        for name, paths in logs.items() if not bags else ():  # the figures read JSON logs
             written += plot_logs(paths, out_dir / name)
         click.echo(f"figures: {len(written)} files in {out_dir}")
     click.echo(f"logs and summary.json: {out_dir}")
@@ -445,18 +482,19 @@ def _compare_log(out_dir: Path, name: str, ctrl: str, seed: int, repeats: int) -
     return out_dir / f"{name}_{ctrl}{suffix}.mcap"
 
 
-def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool):
-    """Every file ``compare`` writes: the logs, summary.json and the figures."""
+def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool, logs=True):
+    """Every file ``compare`` writes: the logs (MCAP ones), summary.json and the figures."""
     from .report.plotting import COMPARISON_FIGURES, FIGURES
 
     outputs = [
         ("a log", _compare_log(out_dir, seq.name, ctrl, s, repeats))
         for _, seq, _, _, ctrl, s in jobs
+        if logs
     ]
     outputs.append(("the summary", out_dir / "summary.json"))
     if figures:
         outputs += [("a figure", out_dir / f"{stem}.png") for stem in COMPARISON_FIGURES]
-        names = dict.fromkeys(seq.name for _, seq, *_ in jobs)
+        names = dict.fromkeys(seq.name for _, seq, *_ in jobs) if logs else {}
         outputs += [("a figure", out_dir / n / f"{f}.png") for n in names for f in FIGURES]
     return outputs
 

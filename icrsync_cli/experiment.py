@@ -78,6 +78,9 @@ class RunRequest:
         Input files to embed in the log, by base name.
     scene_hz : float
         Rate of the Foxglove ``/scene`` and ``/rover/path`` channels, Hz.
+    log_format : str
+        ``mcap`` (the JSON log of the log contract) or ``ros2`` (a rosbag2 directory
+        of CDR messages, ``logs.ros2record``; ``out`` names the directory).
     """
 
     sequence: Sequence
@@ -88,6 +91,7 @@ class RunRequest:
     out: Path | None = None
     attachments: tuple[tuple[str, bytes], ...] = ()
     scene_hz: float = 1.0
+    log_format: str = "mcap"
 
 
 def default_log_path(sequence: Sequence, controller: str, directory: Path = Path("runs")) -> Path:
@@ -157,6 +161,12 @@ def execute(
 
     if request.out is None:
         result = run(None)
+    elif request.log_format == "ros2":
+        from .logs.ros2record import Ros2BagWriter
+
+        meta = run_metadata(rover, sequence, request.controller, request.seed, request.options)
+        with Ros2BagWriter(request.out, rover, meta) as bag:
+            result = run(bag)
     else:
         from .logs.logio import LogWriter  # the core path without a log needs no mcap
 
