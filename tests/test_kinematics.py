@@ -245,7 +245,8 @@ def test_unisphere_derivatives_random_rovers(P, phi, theta, qdot):
 
 def check_axes_through_icr(positions: np.ndarray, n: np.ndarray) -> None:
     s = kin.steering_angles_from_n(positions, n)
-    assert np.all(s > -math.pi / 2) and np.all(s <= math.pi / 2)
+    # The package's one fold (README, "Steering angles"): [-pi/2, pi/2).
+    assert np.all(s >= -math.pi / 2) and np.all(s < math.pi / 2)
     axis = np.column_stack([-np.sin(s), np.cos(s)])
     if abs(n[2]) < 1e-15:
         d = np.broadcast_to(np.array([n[0], n[1]]), positions.shape)

@@ -104,6 +104,10 @@ class Command:
         Its covariance, chart units.
     detections : tuple of (int, str)
         Wheels deactivated this period, with the reason.
+    route : str
+        What the run-time frontier guard chose at the last new target
+        (``kinematics.reachable_target``): ``"nearest"``, ``"other_way"`` or
+        ``"hold"``; ``"nearest"`` for a controller without the guard.
     """
 
     rate: np.ndarray
@@ -115,6 +119,7 @@ class Command:
     estimate: ChartState | None = None
     estimate_cov: np.ndarray | None = None
     detections: tuple[tuple[int, str], ...] = ()
+    route: str = kin.ROUTE_NEAREST
 
 
 class Controller(Protocol):
@@ -478,6 +483,7 @@ class SynchronizedController:
         self.target: Target | None = None
         self.target_q: np.ndarray | None = None
         self.reference_distance = 1.0
+        self.route = kin.ROUTE_NEAREST
         self.observer: DriveObserver | None = None
         self._lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
         self._lookahead_T = np.array([k * self.T for k in LOOKAHEAD_STEPS])
@@ -500,8 +506,17 @@ class SynchronizedController:
 
     def set_target(self, target: Target) -> None:
         self.target = target
-        self.target_q = kin.q_from_n(target.n, self.chart, near=self.state.q)
-        self._target_angles = kin.steering_angles_from_n(self.positions, target.n)
+        # The run-time frontier guard: a representative reachable from the wheels'
+        # current angles, or hold where the plan is.
+        active = self.active
+        self.target_q, self.route = kin.reachable_target(
+            self.positions[active],
+            self.limits,
+            self.chart,
+            target.n,
+            self.state.q,
+            self.observer.angle[active],
+        )
         self.reference_distance = float(np.linalg.norm(self.target_q - self.state.q))
 
     def step(self, measurement: Measurement) -> Command:
@@ -535,7 +550,7 @@ class SynchronizedController:
         )
         qdot_next = np.array([qd0, qd1])
         plan = ChartState(self.chart, q_next, qdot_next)
-        planned = kin.steering_angles(self.positions, q_next, self.chart)
+        planned = kin.planned_angles(self.positions, q_next, self.chart, angle_now, self.limits)
         rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, T)
         if not all_active:
             rate = np.where(self.active, rate, 0.0)
@@ -554,6 +569,7 @@ class SynchronizedController:
             estimate=estimate,
             estimate_cov=cov,
             detections=detections,
+            route=self.route,
         )
 
     def _estimate(self, measurement: Measurement):
@@ -659,7 +675,7 @@ class SynchronizedController:
         # "Remaining" is the angle each wheel still turns along the straight chart
         # path to the target (its total variation), not the plain difference: a
         # wheel that must swing out and back would otherwise stall the whole ICR.
-        remaining = np.abs(angles[1:] - angles[:-1]).sum(axis=0)
+        remaining = np.abs(kin.wrap_axis(angles[1:] - angles[:-1])).sum(axis=0)
         brake = 2.0 * self.options.braking * A
         # np.minimum(Om, np.sqrt(brake * remaining)) on floats (NaN stays NaN)
         cap = [_min_nan(Om, math.sqrt(brake * r)) for r in remaining.tolist()]

@@ -113,8 +113,6 @@ class DriveObserver:
 # The ICR extended Kalman filter (paper §III, MATH.md §3 and §9)
 # ---------------------------------------------------------------------------
 
-_INV_PI = 1.0 / math.pi
-
 try:  # the LAPACK gufunc behind np.linalg.solve, without its ~4 µs of checks
     from numpy.linalg._umath_linalg import solve as _gufunc_solve
 
@@ -441,7 +439,7 @@ class IcrEKF:
         return Z, D.imag, H
 
     def measurement(self, x: np.ndarray | None = None) -> np.ndarray:
-        """``h(x) = [s(q), J(q) q̇]``, shape (2N,), angles folded to (-pi/2, pi/2]."""
+        """``h(x) = [s(q), J(q) q̇]``, shape (2N,), angles folded by ``wrap_axis``."""
         x = self._x if x is None else np.asarray(x, dtype=float)
         Z, rate, _ = self._model(x)
         return np.concatenate([kin.angles_from_UW(-Z.imag, Z.real), rate])
@@ -490,8 +488,7 @@ class IcrEKF:
         P = self._P
         Z, rate_pred, H = self._model(x)
         y = z - np.concatenate([np.arctan2(Z.imag, Z.real), rate_pred])
-        ya = y[:N]  # angle innovations, folded in place by pi (as wrap_axis)
-        ya -= np.rint(ya * _INV_PI) * math.pi
+        y[:N] = kin.wrap_axis(y[:N])  # angle innovations: axes are lines (MATH.md §9)
         ok = np.isfinite(y)
         if active is not None:
             active = np.asarray(active, dtype=bool)
@@ -684,9 +681,9 @@ class FaultDetector:
         sigma2 = self.sigma2
         active = np.asarray(active, dtype=bool).tolist()
         values, present = [], []
-        for r, a in zip(np.asarray(residual, dtype=float).tolist(), active, strict=True):
+        folded = kin.wrap_axis(residual).tolist()  # NaN stays NaN
+        for r, a in zip(folded, active, strict=True):
             if math.isfinite(r):
-                r = r - math.pi * math.floor(r / math.pi + 0.5)  # wrap_axis
                 values.append(r * r / sigma2 if a else 0.0)
                 present.append(a)
             else:

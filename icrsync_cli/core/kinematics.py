@@ -42,7 +42,14 @@ def chart_for_mode(mode: str) -> str:
 
 
 def wrap_axis(angle: np.ndarray | float) -> np.ndarray:
-    """Fold an angle difference to ``[-pi/2, pi/2)``: wheel axes are lines (MATH.md §9).
+    """Fold an angle to ``[-pi/2, pi/2)``: THE fold convention of the package.
+
+    A wheel's steering axis is a line, so an axis angle is defined modulo ``pi``
+    (README, "Steering angles"). Every fold in the package is this one: differences
+    of axis angles (residuals, innovations, errors) and axis angles computed from an
+    ICR (``angles_from_UW``). A difference of exactly ``±pi/2`` folds to ``-pi/2``.
+    Where a wheel already has an angle, ``axis_angle_near`` picks the representative
+    that continues its motion instead.
 
     Parameters
     ----------
@@ -52,10 +59,83 @@ def wrap_axis(angle: np.ndarray | float) -> np.ndarray:
     Returns
     -------
     ndarray
-        Same shape, rad.
+        Same shape, rad, in ``[-pi/2, pi/2)``.
     """
     a = np.asarray(angle, dtype=float)
     return a - math.pi * np.floor(a / math.pi + 0.5)
+
+
+def axis_angle_near(angle: np.ndarray | float, reference: np.ndarray | float) -> np.ndarray:
+    """The representative of an axis angle (mod ``pi``) nearest a reference angle.
+
+    ``reference + wrap_axis(angle - reference)``: a planned angle that continues a
+    wheel's motion, so a target on a frontier (``±pi/2``) is approached from the side
+    the wheel is on instead of jumping ``pi`` to the other representative.
+
+    Parameters
+    ----------
+    angle : array_like
+        Axis angles, rad, any representative.
+    reference : array_like
+        Angles to stay near (a wheel's current angle), rad, broadcastable.
+
+    Returns
+    -------
+    ndarray
+        rad, within ``pi/2`` of ``reference``.
+    """
+    ref = np.asarray(reference, dtype=float)
+    return ref + wrap_axis(np.asarray(angle, dtype=float) - ref)
+
+
+def continuous_angles(
+    U: np.ndarray, W: np.ndarray, reference: np.ndarray | None = None
+) -> np.ndarray:
+    """The wheels' angles followed continuously along a sampled ICR path.
+
+    ``s_i = arg Z_i`` (mod pi) with ``Z_i = W_i - i U_i`` (MATH.md §1). Between two
+    samples ``Z_i`` runs along (nearly) a chord, which turns the axis by
+    ``arg(Z_{k+1} / Z_k)`` exactly, whatever the step: no sampling is too coarse
+    near a wheel, unlike unwrapping the folded angles. The first row is the
+    representative nearest ``reference`` (``wrap_axis``'s without one).
+
+    Parameters
+    ----------
+    U, W : (M, N) ndarray
+        Axis terms along the path, rows in order (``axis_terms``).
+    reference : (N,) array_like, optional
+        The wheels' angles at the first row, rad.
+
+    Returns
+    -------
+    ndarray, shape (M, N)
+        rad; each entry is ``angles_from_UW`` plus a multiple of ``pi`` (NaN once the
+        path meets a wheel, where ``Z_i = 0``).
+    """
+    first = angles_from_UW(U[:1], W[:1])
+    if reference is not None:
+        first = axis_angle_near(first, reference)
+    if U.shape[0] < 2:
+        return first
+    Z = W - 1j * U
+    with np.errstate(divide="ignore", invalid="ignore"):
+        turn = np.angle(Z[1:] / Z[:-1])
+    return first + np.concatenate([np.zeros_like(first), np.cumsum(turn, axis=0)])
+
+
+def axis_in_range(angle: np.ndarray | float, limits: SteeringLimits) -> np.ndarray:
+    """Whether some representative (mod ``pi``) of each axis angle is in the range.
+
+    ``[min_angle, max_angle]`` with 1e-9 rad of slack; an angle of ``-pi/2`` is
+    also ``+pi/2``, so a wheel range ending at either stop accepts it.
+
+    Returns
+    -------
+    ndarray of bool, same shape as ``angle``
+    """
+    s = wrap_axis(angle)
+    lo, hi = limits.min_angle - 1e-9, limits.max_angle + 1e-9
+    return ((s >= lo) & (s <= hi)) | ((s + math.pi >= lo) & (s + math.pi <= hi))
 
 
 # ---------------------------------------------------------------------------
@@ -231,21 +311,12 @@ def axis_terms(positions: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def angles_from_UW(U: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``s = -arctan(U / W)`` folded to ``(-pi/2, pi/2]``; ``W = 0`` gives ``±pi/2``."""
-    s = np.arctan2(-U, W)
-    if s.ndim == 1 and s.shape[0] <= _SMALL:
-        # The same fold on floats: cheaper than four array operations for a few wheels.
-        # (arctan2 itself stays numpy's, which rounds unlike math.atan2.)
-        out = []
-        for v in s.tolist():
-            if v > HALF_PI:
-                v = v - math.pi
-            if v <= -HALF_PI:
-                v = v + math.pi
-            out.append(v)
-        return np.array(out)
-    s = np.where(s > HALF_PI, s - math.pi, s)
-    return np.where(s <= -HALF_PI, s + math.pi, s)
+    """``s = -arctan(U / W)`` folded by ``wrap_axis`` to ``[-pi/2, pi/2)``.
+
+    ``W = 0`` (the wheel's frontier) gives ``-pi/2``: where a wheel must continue
+    from ``+pi/2``, callers take ``axis_angle_near`` its angle.
+    """
+    return wrap_axis(np.arctan2(-U, W))
 
 
 def steering_angles_from_n(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -261,7 +332,7 @@ def steering_angles_from_n(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, shape (N,)
-        Steering angles in rad, ``(-pi/2, pi/2]``, body frame.
+        Steering angles in rad, ``[-pi/2, pi/2)`` (``wrap_axis``), body frame.
     """
     U, W = axis_terms(positions, n)
     return angles_from_UW(U, W)
@@ -318,10 +389,44 @@ def steering_angles(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndar
     Returns
     -------
     ndarray, shape (N,)
-        rad, in ``(-pi/2, pi/2]``.
+        rad, in ``[-pi/2, pi/2)`` (``wrap_axis``).
     """
     U, W = chart_axis_terms(positions, float(q[0]), float(q[1]), chart)
     return angles_from_UW(U, W)
+
+
+def planned_angles(
+    positions: np.ndarray,
+    q: np.ndarray,
+    chart: str,
+    reference: np.ndarray,
+    limits: SteeringLimits,
+) -> np.ndarray:
+    """The wheel angles a controller commands for the chart point ``q``.
+
+    ``steering_angles`` taken ``axis_angle_near`` the wheels' current angles (so a
+    wheel on its frontier continues from the side it is on) and kept inside the
+    mechanical range, so that a plan ending on a stop (a sideways ICR) never drives
+    a wheel into it.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    q : (2,) array_like
+        Chart point.
+    chart : str
+    reference : (N,) ndarray
+        The wheels' current angles, rad.
+    limits : SteeringLimits
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        rad, within ``[min_angle, max_angle]``.
+    """
+    near = axis_angle_near(steering_angles(positions, q, chart), reference)
+    return np.clip(near, limits.min_angle, limits.max_angle)
 
 
 def chart_axis_terms(
@@ -502,13 +607,12 @@ def transition_problem(
     icr_from: tuple[float, float] | None,
     icr_to: tuple[float, float],
     samples: int = 400,
+    reference: np.ndarray | None = None,
 ) -> str | None:
     """Why a target ICR cannot be reached from the previous one, or ``None``.
 
-    The straight path in the mode's chart (from the previous target to the
-    representative of the new one nearest it) must not put the ICR on a wheel, must
-    not cross a frontier ``W_i = 0`` and must keep every wheel inside its range.
-    Ackermann mode may pass through infinity; point-turn mode may not reach it.
+    ``transition_route`` without the route: the reason when no representative of the
+    target is reachable along a straight chart path.
 
     Parameters
     ----------
@@ -522,28 +626,185 @@ def transition_problem(
         New target.
     samples : int
         Points checked along the path.
+    reference : (N,) ndarray, optional
+        The wheels' angles at ``icr_from``, rad (which side of a stop they are on);
+        default ``steering_angles_from_n`` of it.
+    """
+    return transition_route(positions, limits, mode, icr_from, icr_to, samples, reference)[0]
+
+
+def transition_route(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    mode: str,
+    icr_from: tuple[float, float] | None,
+    icr_to: tuple[float, float],
+    samples: int = 400,
+    reference: np.ndarray | None = None,
+) -> tuple[str | None, np.ndarray | None]:
+    """Whether a target ICR is reachable from the previous one, and the angles there.
+
+    The target must not lie on a wheel, and every wheel's angle there must be in its
+    range. From a previous target, some representative of the new one in the mode's
+    chart (the nearest first, ``straight_path_problem``) must be reachable along the
+    straight chart path: not over a wheel, not across a frontier ``W_i = 0``, every
+    wheel's angle continuing from its angle at the start (``reference``) inside
+    its range. Ackermann mode may pass through infinity; point-turn mode may not
+    reach it.
+
+    Returns
+    -------
+    problem : str or None
+        Why not, naming the wheel by index; None when reachable.
+    angles : (N,) ndarray or None
+        The wheels' angles on arrival, continuing from ``reference``, rad; None when
+        not reachable.
     """
     chart = chart_for_mode(mode)
     n_to = icr_to_n(icr_to)
     if chart == CARTESIAN and abs(n_to[2]) < 1e-12:
-        return "an ICR at infinity is not allowed in point-turn mode"
+        return "an ICR at infinity is not allowed in point-turn mode", None
     problem = _point_problem(positions, limits, n_to)
-    if problem is not None or icr_from is None:
-        return problem
+    if problem is not None:
+        return problem, None
+    if icr_from is None:
+        s = steering_angles_from_n(positions, n_to)
+        return None, s if reference is None else axis_angle_near(s, reference)
     n_from = icr_to_n(icr_from)
     q0 = q_from_n(n_from, chart)
-    q1 = q_from_n(n_to, chart, near=q0)
+    if reference is None:
+        reference = steering_angles_from_n(positions, n_from)
+    first = None
+    for q1 in target_candidates(n_to, chart, q0):
+        problem, angles = straight_path_problem(
+            positions, limits, chart, q0, q1, reference, samples
+        )
+        if problem is None:
+            return None, angles
+        first = first or problem
+    return first, None
+
+
+def target_candidates(n: np.ndarray, chart: str, q0: np.ndarray) -> list[np.ndarray]:
+    """The chart points of a target ICR a transition from ``q0`` may head for.
+
+    Cartesian: the one point. Unisphere: the representative of ``n`` and of ``-n``
+    nearest ``q0`` (MATH.md §2), nearest first (``q_from_n``'s on a tie). They end
+    at the same wheel axes, but each leaves a frontier on its own side.
+
+    Returns
+    -------
+    list of (2,) ndarray
+    """
+    if chart == CARTESIAN:
+        return [q_from_n(n, chart)]
+    q0 = np.asarray(q0, dtype=float)
+    best = q_from_n(n, chart, near=q0)
+    out = [best]
+    for rep in unisphere_representatives(n):
+        k = round((q0[1] - rep[1]) / (2 * math.pi))
+        cand = np.array([rep[0], rep[1] + 2 * math.pi * k])
+        if float(np.hypot(*(cand - best))) > 1e-9:
+            out.append(cand)
+    return out
+
+
+#: What the run-time frontier guard did (``reachable_target``), for the log.
+ROUTE_NEAREST = "nearest"
+ROUTE_OTHER_WAY = "other_way"
+ROUTE_HOLD = "hold"
+
+
+def reachable_target(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    n: np.ndarray,
+    q0: np.ndarray,
+    angles: np.ndarray,
+) -> tuple[np.ndarray, str]:
+    """The run-time frontier guard: the target chart point to head for from ``q0``.
+
+    A controller replans from a moving state, not from the previous target, so the
+    load-time check does not cover it. The representatives of ``n``
+    (``target_candidates``, nearest first) are tried along the straight chart path
+    from ``q0`` with the wheels at ``angles``; the first that
+    ``straight_path_problem`` accepts is taken. When none is, the controller holds
+    where it is.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame (the active wheels).
+    limits : SteeringLimits
+    chart : str
+    n : (3,) ndarray
+        Target ICR.
+    q0 : (2,) ndarray
+        Current chart point.
+    angles : (N,) ndarray
+        The wheels' current angles, rad.
+
+    Returns
+    -------
+    q : (2,) ndarray
+        Chart point to head for (``q0`` itself when holding).
+    route : str
+        ``ROUTE_NEAREST``, ``ROUTE_OTHER_WAY`` (the nearest representative would
+        cross a frontier, another does not) or ``ROUTE_HOLD`` (every way would).
+    """
+    q0 = np.asarray(q0, dtype=float)
+    for k, q1 in enumerate(target_candidates(n, chart, q0)):
+        problem, _ = straight_path_problem(positions, limits, chart, q0, q1, angles, samples=100)
+        if problem is None:
+            return q1, ROUTE_NEAREST if k == 0 else ROUTE_OTHER_WAY
+    return q0.copy(), ROUTE_HOLD
+
+
+def straight_path_problem(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    q0: np.ndarray,
+    q1: np.ndarray,
+    reference: np.ndarray,
+    samples: int = 400,
+) -> tuple[str | None, np.ndarray]:
+    """Why the straight chart path ``q0 → q1`` cannot be steered, or ``None``.
+
+    The wheels start at ``reference`` (their current angles, rad, (N,)). Refused
+    when the ICR passes the unisphere chart's pole (the rover centre) or over a
+    wheel (its angle is undefined there and its axis turns by pi: a frontier
+    crossing too), when some ``W_i`` changes sign (the frontier of wheel i: it would
+    pass its ±90° stop) or when a wheel's angle, followed continuously from
+    ``reference``, leaves ``[min_angle, max_angle]`` (README, "Steering angles").
+
+    Returns
+    -------
+    problem : str or None
+    angles : (N,) ndarray
+        The wheels' continuous angles at ``q1``, rad.
+    """
+    q0 = np.asarray(q0, dtype=float)
+    q1 = np.asarray(q1, dtype=float)
     lam = np.linspace(0.0, 1.0, samples)
     qs = q0[None, :] + lam[:, None] * (q1 - q0)[None, :]
     if chart == CARTESIAN:
-        n = np.column_stack([qs, np.ones(samples)])
+        n = np.column_stack([qs, np.ones(samples)])  # U, W in metres
     else:
         sp = np.sin(qs[:, 0])
         n = np.column_stack([np.cos(qs[:, 1]) * sp, np.sin(qs[:, 1]) * sp, np.cos(qs[:, 0])])
-        if np.any(np.abs(n[1:-1, 2]) > 1.0 - 1e-12):
-            return "the path passes the unisphere chart's pole (the rover centre)"
     U = n[:, 0:1] - positions[None, :, 0] * n[:, 2:3]  # (samples, N)
     W = n[:, 1:2] - positions[None, :, 1] * n[:, 2:3]
+    angles = continuous_angles(U, W, reference)
+    if chart == UNISPHERE and np.any(np.abs(n[1:-1, 2]) > 1.0 - 1e-12):
+        return "the path passes the unisphere chart's pole (the rover centre)", angles[-1]
+    wheel = _path_over_wheel(positions, U, W)
+    if wheel is not None:
+        return (
+            f"it passes over wheel {wheel}, whose axis would turn by 180° there "
+            "(a frontier crossing)"
+        ), angles[-1]
     # A sample landing exactly on a frontier must not hide a crossing: compare the
     # signs of W_i where they are non-zero.
     sign = np.where(np.abs(W) < 1e-12, 0.0, np.sign(W))
@@ -553,14 +814,31 @@ def transition_problem(
             return (
                 f"it lies across the frontier of wheel {i} "
                 "(that wheel would have to pass its ±90° stop)"
-            )
-    s = angles_from_UW(U, W)
-    bad = np.flatnonzero(
-        np.any((s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9), axis=0)
-    )
+            ), angles[-1]
+    outside = (angles < limits.min_angle - 1e-9) | (angles > limits.max_angle + 1e-9)
+    bad = np.flatnonzero(np.any(outside, axis=0))
     if bad.size:
-        return f"the path takes wheel {int(bad[0])} outside its steering range"
-    return None
+        return f"the path takes wheel {int(bad[0])} outside its steering range", angles[-1]
+    return None, angles[-1]
+
+
+def _path_over_wheel(positions: np.ndarray, U: np.ndarray, W: np.ndarray) -> int | None:
+    """The first wheel whose position the sampled ICR path passes over, or None.
+
+    ``Z_i = W_i - i U_i`` is linear in ``n``, so between two samples it runs (to
+    second order) along the chord; the ICR meets wheel i where that chord passes
+    through 0. Checked per chord, so no sample needs to land on the wheel.
+    """
+    Z = W - 1j * U  # (samples, N)
+    a, b = Z[:-1], Z[1:]
+    d = b - a
+    dd = (d * d.conj()).real
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(dd > 0.0, -(a * d.conj()).real / dd, 0.0), 0.0, 1.0)
+    closest = np.abs(a + t * d)
+    scale = max(1.0, float(np.max(np.abs(positions))))
+    hit = np.flatnonzero(np.any(closest < 1e-9 * scale, axis=0))
+    return int(hit[0]) if hit.size else None
 
 
 def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray) -> str | None:
@@ -570,7 +848,7 @@ def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray)
     if on_wheel.size:
         return f"it lies on wheel {int(on_wheel[0])}, where that wheel's angle is undefined"
     s = angles_from_UW(U, W)
-    bad = np.flatnonzero((s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9))
+    bad = np.flatnonzero(~axis_in_range(s, limits))
     if bad.size:
         return (
             f"it needs wheel {int(bad[0])} at {math.degrees(s[bad[0]]):.1f}°, outside "
@@ -680,8 +958,7 @@ def _wrapped_residual(Z: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
     ``arg Z`` is the steering angle up to a multiple of pi, which the wrap removes.
     """
-    a = np.arctan2(Z.imag, Z.real) - angles
-    return a - math.pi * np.floor(a / math.pi + 0.5)
+    return wrap_axis(np.arctan2(Z.imag, Z.real) - angles)
 
 
 def _fit(
@@ -780,8 +1057,7 @@ def fit_icr(
         # wrap_axis(steering_angles_from_n(positions, m) - angles), and U, W
         U = m[0] - wx * m[2]
         W = m[1] - wy * m[2]
-        a = angles_from_UW(U, W) - angles
-        return a - math.pi * np.floor(a / math.pi + 0.5), U, W
+        return wrap_axis(angles_from_UW(U, W) - angles), U, W
 
     r, U, W = residual(n)
     cost = float(r @ r)

@@ -197,7 +197,7 @@ class Arrival:
 def arrived(angle: np.ndarray, rate: np.ndarray, goal: np.ndarray, active: np.ndarray) -> bool:
     """Whether every active wheel is within ``ARRIVAL_ANGLE`` of ``goal`` and at rest."""
     return bool(
-        np.all(np.abs(angle - goal)[active] <= ARRIVAL_ANGLE)
+        np.all(np.abs(kin.wrap_axis(angle - goal))[active] <= ARRIVAL_ANGLE)
         and np.all(np.abs(rate)[active] < ARRIVAL_RATE)
     )
 

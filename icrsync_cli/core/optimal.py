@@ -552,6 +552,7 @@ def path_problem(
     chart: str,
     wheel_margin: float = 0.05,
     pole_margin: float = 0.05,
+    reference: np.ndarray | None = None,
 ) -> str | None:
     """Why a sampled path is not allowed, or ``None`` (MATH.md §1-2).
 
@@ -574,6 +575,11 @@ def path_problem(
         m.
     pole_margin : float
         rad.
+    reference : (N,) ndarray, optional
+        The wheels' angles at the start, rad: each wheel's angle is followed
+        continuously from it (``kinematics.continuous_angles``), so a wheel on a stop may
+        leave it only on its own side. Without it, any representative in range is
+        accepted.
     """
     U, W, nz, s = samples.U, samples.W, samples.nz, samples.s
     if not (np.all(np.isfinite(s)) and np.all(np.isfinite(samples.s_second))):
@@ -592,7 +598,11 @@ def path_problem(
         nzs = sign[:, i][sign[:, i] != 0.0]
         if nzs.size and np.any(nzs != nzs[0]):
             return f"the path crosses the frontier of wheel {i}"
-    bad = (s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9)
+    if reference is None:
+        bad = ~kin.axis_in_range(s, limits)
+    else:
+        s = kin.continuous_angles(U, W, reference)
+        bad = (s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9)
     if np.any(bad):
         return f"the path takes wheel {int(np.flatnonzero(np.any(bad, axis=0))[0])} out of range"
     return None
@@ -857,6 +867,7 @@ def evaluate_path(
     segments: int,
     options: TOOptions,
     rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
 ) -> tuple[Profile | None, str | None, PathSamples]:
     """Feasibility check and timing law of one path on an :func:`adapted_grid`.
 
@@ -882,6 +893,8 @@ def evaluate_path(
         when the wheel-rate jump it causes is at most this, rad/s: a moving start
         taken between the grid points of the previous plan may sit a hair above the
         velocity limit.
+    reference : (N,) ndarray, optional
+        The wheels' angles at the start, for :func:`path_problem`.
 
     Returns
     -------
@@ -892,7 +905,9 @@ def evaluate_path(
     """
     lam = adapted_grid(positions, path, chart, segments)
     samples = sample_path(positions, path, lam, chart)
-    problem = path_problem(samples, limits, chart, options.wheel_margin, options.pole_margin)
+    problem = path_problem(
+        samples, limits, chart, options.wheel_margin, options.pole_margin, reference
+    )
     if problem is None:
         speed = np.hypot(*path.derivative(np.linspace(0.0, 1.0, 4 * segments + 1)).T)
         if float(np.min(speed)) < options.min_speed_ratio * float(np.max(speed)):
@@ -934,7 +949,7 @@ def sampled_angles(positions: np.ndarray, plan: Plan, T: float) -> np.ndarray:
     q, _ = plan.sample(np.arange(n) * T)
     zeros = np.zeros_like(q)
     _, _, _, U, W, _ = angle_derivatives(positions, q, zeros, zeros, plan.chart)
-    return kin.angles_from_UW(U, W)
+    return kin.continuous_angles(U, W)
 
 
 def sampled_violation(angles: np.ndarray, limits: SteeringLimits, T: float) -> float:
@@ -1003,6 +1018,7 @@ def optimise_path(
     q1: np.ndarray,
     options: TOOptions,
     rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
 ) -> tuple[BezierPath, float, float, int]:
     """Cubic Bézier from ``q0`` to ``q1`` that minimises the TOPP time (coarse grid).
 
@@ -1010,8 +1026,8 @@ def optimise_path(
     :func:`_bezier_from_params`, at most ``options.max_evaluations`` TOPP
     evaluations on ``options.coarse_grid`` segments, starting from the straight path
     (at rest) or the straight-ish Bézier tangent to the start velocity (moving).
-    Refused paths cost ``1e6`` s. ``rate_tolerance`` (rad/s) is passed to
-    :func:`evaluate_path`.
+    Refused paths cost ``1e6`` s. ``rate_tolerance`` (rad/s) and ``reference`` (the
+    wheels' start angles) are passed to :func:`evaluate_path`.
 
     Returns
     -------
@@ -1034,7 +1050,15 @@ def optimise_path(
         count[0] += 1
         path, lamdot0 = _bezier_from_params(z, q0, q1, qdot0, moving)
         profile, problem, _ = evaluate_path(
-            positions, limits, chart, path, lamdot0, options.coarse_grid, options, rate_tolerance
+            positions,
+            limits,
+            chart,
+            path,
+            lamdot0,
+            options.coarse_grid,
+            options,
+            rate_tolerance,
+            reference,
         )
         if problem is not None or profile is None:
             return penalty
@@ -1087,6 +1111,7 @@ def brake_leg(
     qdot0: np.ndarray,
     options: TOOptions,
     rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
 ) -> tuple[Leg | None, int]:
     """The shortest straight leg that brings a moving ICR to rest along its velocity.
 
@@ -1105,6 +1130,8 @@ def brake_leg(
     options : TOOptions
     rate_tolerance : float
         Passed to :func:`evaluate_path`, rad/s.
+    reference : (N,) ndarray, optional
+        The wheels' start angles, passed to :func:`evaluate_path`.
 
     Returns
     -------
@@ -1126,7 +1153,7 @@ def brake_leg(
         count[0] += 1
         path = straight_path(q0, q0 + L * v)
         profile, problem, _ = evaluate_path(
-            positions, limits, chart, path, speed / L, segments, options, rate_tolerance
+            positions, limits, chart, path, speed / L, segments, options, rate_tolerance, reference
         )
         return (profile if problem is None else None), path
 
@@ -1155,6 +1182,16 @@ def brake_leg(
     return None, count[0]
 
 
+def _end_angles(
+    positions: np.ndarray, path: BezierPath, chart: str, reference: np.ndarray | None
+) -> np.ndarray | None:
+    """The wheels' angles at the end of ``path``, followed from ``reference`` (rad)."""
+    if reference is None:
+        return None
+    samples = sample_path(positions, path, np.linspace(0.0, 1.0, 65), chart)
+    return kin.continuous_angles(samples.U, samples.W, reference)[-1]
+
+
 def plan_transition(
     positions: np.ndarray,
     limits: SteeringLimits,
@@ -1164,6 +1201,7 @@ def plan_transition(
     q1: np.ndarray,
     options: TOOptions | None = None,
     period: float = 0.2,
+    reference: np.ndarray | None = None,
 ) -> Plan:
     """The fastest feasible transition from ``(q0, q̇0)`` to rest at ``q1``.
 
@@ -1198,6 +1236,9 @@ def plan_transition(
     options : TOOptions, optional
     period : float
         Controller period ``T``, s.
+    reference : (N,) ndarray, optional
+        The wheels' angles at ``q0``, rad: each candidate must keep every wheel's
+        angle, followed continuously from it, in range (:func:`path_problem`).
 
     Returns
     -------
@@ -1214,7 +1255,7 @@ def plan_transition(
     J0 = kin.jacobian(positions, q0, chart)
     rate0 = J0 @ qdot0
     moving = float(np.max(np.abs(rate0))) > 1e-9
-    if not moving and float(np.max(np.abs(s1 - s0))) < 1e-9:
+    if not moving and float(np.max(np.abs(kin.wrap_axis(s1 - s0)))) < 1e-9:
         return _hold_plan(chart, q0)
     if not moving:
         qdot0 = np.zeros(2)
@@ -1243,7 +1284,7 @@ def plan_transition(
 
     def single(kind: str, path: BezierPath, lamdot0: float, jump: float) -> None:
         profile, problem, _ = evaluate_path(
-            positions, limits, chart, path, lamdot0, options.grid, options, jump_tol
+            positions, limits, chart, path, lamdot0, options.grid, options, jump_tol, reference
         )
         if profile is not None and profile.start_clamped:
             start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
@@ -1259,16 +1300,24 @@ def plan_transition(
         single("straight", straight_path(q0, q1), lamdot0, jump)
     if options.optimise or not candidates:
         bez, lamdot0, _, used = optimise_path(
-            positions, limits, chart, q0, qdot0, q1, options, jump_tol
+            positions, limits, chart, q0, qdot0, q1, options, jump_tol, reference
         )
         evaluations += used
         single("bezier", bez, lamdot0, 0.0)
     if moving:
-        brake, used = brake_leg(positions, limits, chart, q0, qdot0, options, jump_tol)
+        brake, used = brake_leg(positions, limits, chart, q0, qdot0, options, jump_tol, reference)
         evaluations += used
         if brake is not None:
             rest = plan_transition(
-                positions, limits, chart, brake.path.end, np.zeros(2), q1, options, period
+                positions,
+                limits,
+                chart,
+                brake.path.end,
+                np.zeros(2),
+                q1,
+                options,
+                period,
+                _end_angles(positions, brake.path, chart, reference),
             )
             evaluations += rest.evaluations
             add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
@@ -1373,6 +1422,7 @@ class TimeOptimalController:
         self._clock = 0.0
         self._pending = False
         self._since_drift = math.inf
+        self.route = kin.ROUTE_NEAREST
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -1380,7 +1430,13 @@ class TimeOptimalController:
         initial_angles = np.asarray(initial_angles, float)
         q = kin.q_from_n(target.n, self.chart)
         if (
-            np.max(np.abs(kin.steering_angles(self.positions, q, self.chart) - initial_angles))
+            np.max(
+                np.abs(
+                    kin.wrap_axis(
+                        kin.steering_angles(self.positions, q, self.chart) - initial_angles
+                    )
+                )
+            )
             > 1e-6
         ):
             try:
@@ -1444,7 +1500,7 @@ class TimeOptimalController:
         self._clock += self.T
         q, qdot = self.plan.state_at(self._clock)
         plan = ChartState(self.chart, q, qdot)
-        planned = kin.steering_angles(self.positions, q, self.chart)
+        planned = kin.planned_angles(self.positions, q, self.chart, angle_now, self.limits)
         rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
         rate = np.where(self.active, rate, 0.0)
         self.observer.predict(rate)
@@ -1464,6 +1520,7 @@ class TimeOptimalController:
             estimate=estimate,
             estimate_cov=None if cov is None else cov.copy(),
             detections=detections,
+            route=self.route,
         )
 
     # -- internals ---------------------------------------------------------
@@ -1481,14 +1538,22 @@ class TimeOptimalController:
         self._pending = False
         q0 = np.asarray(start.q, float)
         qdot0 = np.asarray(start.qdot, float)
-        q1 = target_point(self.target.n, self.chart, q0)
         P = self.positions[self.active]
+        reference = self.observer.angle[self.active]
+        # The run-time frontier guard: a representative reachable from the wheels'
+        # current angles, or stop where the plan is.
+        q1, self.route = kin.reachable_target(
+            P, self.limits, self.chart, self.target.n, q0, reference
+        )
         at_rest = not np.any(qdot0)
         if (
             at_rest
             and np.max(
                 np.abs(
-                    kin.steering_angles(P, q0, self.chart) - kin.steering_angles(P, q1, self.chart)
+                    kin.wrap_axis(
+                        kin.steering_angles(P, q0, self.chart)
+                        - kin.steering_angles(P, q1, self.chart)
+                    )
                 )
             )
             < REST_ANGLE
@@ -1498,15 +1563,20 @@ class TimeOptimalController:
             self.plans.append(self.plan)
             self._clock = 0.0
             return
-        self.plan = plan_transition(
-            self.positions[self.active],
-            self.limits,
-            self.chart,
-            q0,
-            qdot0,
-            q1,
-            self.options,
-            period=self.T,
-        )
+        if self.route == kin.ROUTE_HOLD:
+            # Every way to the target crosses a frontier: come to rest instead.
+            jump_tol = self.options.accel_margin * self.limits.max_accel * self.T
+            brake, _ = brake_leg(
+                P, self.limits, self.chart, q0, qdot0, self.options, jump_tol, reference
+            )
+            self.plan = (
+                Plan(self.chart, (brake,), "brake", brake.path.end)
+                if brake is not None
+                else Plan(self.chart, (), "hold", q0, False, "cannot brake within the limits")
+            )
+        else:
+            self.plan = plan_transition(
+                P, self.limits, self.chart, q0, qdot0, q1, self.options, self.T, reference
+            )
         self.plans.append(self.plan)
         self._clock = 0.0

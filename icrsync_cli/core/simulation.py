@@ -364,7 +364,7 @@ def _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated
 def _summary(ctx: _Context, run: _Run, name: str) -> dict:
     """The run's summary: metrics, final error, deactivations, arrivals."""
     final_target = kin.steering_angles_from_n(ctx.positions, run.target.n)
-    final_error = float(np.max(np.abs(run.plant.angle - final_target)[run.active]))
+    final_error = float(np.max(np.abs(kin.wrap_axis(run.plant.angle - final_target))[run.active]))
     return summary(run.totals, ctx.limits) | dict(
         controller=name,
         sequence=ctx.sequence.name,

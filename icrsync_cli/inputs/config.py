@@ -1150,7 +1150,7 @@ def _fmt_icr(icr: tuple[float, float]) -> str:
 
 
 def _check_reachable(events: list[Event], src: str, rover: Rover, mode: str) -> None:
-    from icrsync_cli.core.kinematics import transition_problem
+    from icrsync_cli.core.kinematics import transition_route
 
     positions = rover.positions
     limits = rover.steering
@@ -1160,14 +1160,17 @@ def _check_reachable(events: list[Event], src: str, rover: Rover, mode: str) -> 
         i = int(m.group(1))
         return f"wheel {names[i]}" if 0 <= i < len(names) else m.group(0)
 
-    # transition_problem is pure and costs milliseconds; sequences repeat transitions.
-    seen: dict[tuple[Any, tuple[float, float]], str | None] = {}
+    # transition_route is pure and costs milliseconds; sequences repeat transitions.
+    # The wheels' angles are followed along the sequence: which side of a stop they
+    # are on decides which way they can leave it.
+    seen: dict[tuple[Any, ...], tuple[str | None, Any]] = {}
     prev: tuple[float, float] | None = None
+    angles = None
     for k, ev in enumerate(events):
-        pair = (prev, ev.icr)
-        if pair not in seen:
-            seen[pair] = transition_problem(positions, limits, mode, prev, ev.icr)
-        problem = seen[pair]
+        key = (prev, ev.icr, None if angles is None else angles.tobytes())
+        if key not in seen:
+            seen[key] = transition_route(positions, limits, mode, prev, ev.icr, reference=angles)
+        problem, angles = seen[key]
         if problem is not None:
             problem = _WHEEL_INDEX_RE.sub(name_wheel, problem)
             if prev is None:
