@@ -142,10 +142,16 @@ class Controller(Protocol):
 # ---------------------------------------------------------------------------
 
 
-def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: float):
-    """Largest ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max`` for all i.
+def accel_interval_along(
+    J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: float
+) -> tuple[float, float]:
+    """The interval ``[lo, hi]`` of ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max``.
 
-    The corrected eq. 5-6 (MATH.md §4): the bound is the minimum over the wheels.
+    The corrected eq. 5-6 (MATH.md §4), both ends: each wheel allows an interval of
+    ``alpha``, and the feasible set is their intersection with ``alpha >= 0``. The
+    lower end matters when ``g`` alone exceeds the limit on a wheel that the
+    acceleration along ``d`` can bring back: less than ``lo`` breaks that wheel's
+    limit as surely as more than ``hi`` breaks another's.
 
     Parameters
     ----------
@@ -160,26 +166,84 @@ def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: 
 
     Returns
     -------
+    lo, hi : float
+        Chart units per s^2; ``lo > hi`` when no acceleration along ``d`` is
+        feasible (also when a wheel with ``J_i·d = 0`` has ``|g_i| > A_max``).
+    """
+    c = J @ direction
+    hi = math.inf
+    lo = 0.0
+    tiny = 1e-12
+    for ci, gi in zip(c.tolist(), np.asarray(g, dtype=float).tolist(), strict=True):
+        if ci > tiny:
+            hi = min(hi, (A_max - gi) / ci)
+            lo = max(lo, (-A_max - gi) / ci)
+        elif ci < -tiny:
+            hi = min(hi, (A_max + gi) / (-ci))
+            lo = max(lo, (gi - A_max) / (-ci))
+        elif abs(gi) > A_max:
+            return 1.0, -1.0
+    return lo, hi
+
+
+def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: float):
+    """Largest ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max`` for all i.
+
+    The upper end of :func:`accel_interval_along` (the corrected eq. 5-6, MATH.md
+    §4: the bound is the minimum over the wheels).
+
+    Returns
+    -------
     alpha_max : float
         Chart units per s^2; negative when no acceleration along ``d`` is feasible,
         also when the wheels' intervals of feasible ``alpha`` do not intersect.
     """
-    c = J @ direction
-    bound = math.inf
-    least = 0.0  # every wheel's interval must also reach this far up
-    tiny = 1e-12
-    for ci, gi in zip(c.tolist(), np.asarray(g, dtype=float).tolist(), strict=True):
-        if ci > tiny:
-            bound = min(bound, (A_max - gi) / ci)
-            least = max(least, (-A_max - gi) / ci)
-        elif ci < -tiny:
-            bound = min(bound, (A_max + gi) / (-ci))
-            least = max(least, (gi - A_max) / (-ci))
-        elif abs(gi) > A_max:
-            return -1.0
-    if bound >= 0.0 and least > bound:
-        return -1.0
-    return bound
+    lo, hi = accel_interval_along(J, g, direction, A_max)
+    if lo > hi:
+        return min(hi, -1.0)
+    return hi
+
+
+def paper_saturation(
+    J: np.ndarray, g: np.ndarray, a_des: np.ndarray, A_max: float
+) -> tuple[np.ndarray, bool]:
+    """The paper's saturation rule (§II-A, eq. 5-6 corrected, MATH.md §4).
+
+    The desired ICR acceleration keeps its direction ``d``, and its magnitude is
+    clamped into :func:`accel_interval_along`: never above the upper end, and never
+    below the lower one (where ``g`` alone would break a wheel's limit). With no
+    feasible magnitude the least violation of the acceleration limits is taken and
+    the period is reported infeasible, never silently.
+
+    Parameters
+    ----------
+    J : (N, 2) ndarray
+    g : (N,) ndarray
+        rad/s^2.
+    a_des : (2,) ndarray
+        Desired ICR acceleration, chart units per s^2.
+    A_max : float
+        rad/s^2 (with any margin already applied).
+
+    Returns
+    -------
+    a : (2,) ndarray
+    infeasible : bool
+    """
+    norm = float(np.linalg.norm(a_des))
+    if norm < 1e-15:
+        d = None
+    else:
+        d = a_des / norm
+        lo, hi = accel_interval_along(J, g, d, A_max)
+        if lo <= hi:
+            return d * min(max(norm, lo), hi), False
+    G = np.vstack([J, -J])
+    h = np.concatenate([A_max - g, A_max + g])
+    a, feasible = project_to_polygon(np.zeros(2), G, h)
+    if d is None and feasible:
+        return a, False  # no acceleration asked for, and none is needed
+    return a, True
 
 
 def project_to_polygon(a_des: np.ndarray, G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -639,17 +703,7 @@ class SynchronizedController:
         Om = (1.0 - self.options.margin) * self.limits.max_rate
         vd0, vd1 = g_kv * f0, g_kv * f1
         if self.options.saturation == SATURATION_PAPER:
-            a_des = g_ka * (np.array([vd0, vd1]) - qdot)
-            norm = float(np.linalg.norm(a_des))
-            if norm < 1e-15:
-                return np.zeros(2), False
-            d = a_des / norm
-            alpha = max_accel_along(J, g, d, A)
-            if alpha >= 0.0:
-                return d * min(norm, alpha), False
-            G = np.vstack([J, -J])
-            h = np.concatenate([A - g, A + g])
-            return project_to_polygon(np.zeros(2), G, h)[0], True
+            return paper_saturation(J, g, g_ka * (np.array([vd0, vd1]) - qdot), A)
         if path is None:
             path = self._path_terms(q0, q1, v0, v1)
         U, W, grad, angles = path
