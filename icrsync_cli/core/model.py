@@ -268,3 +268,22 @@ class Sequence:
     events: tuple[Event, ...]
     duration: float
     rover: str | None = None
+
+
+#: Slack, s, with which an event at ``t`` is due at a period starting at ``t_k = k T``
+#: (``k T`` is rounded).
+EVENT_SLACK = 1e-9
+
+
+def period_count(duration: float, T: float) -> int:
+    """Control periods of a run of ``duration`` s at period ``T`` s (the nearest count)."""
+    return int(round(duration / T))
+
+
+def event_due(t_event: float, t_period: float) -> bool:
+    """Whether an event at ``t_event`` s is dispatched at the period starting ``t_period``.
+
+    An event takes effect at the first period that starts at or after it; one after
+    the start of the last period would never take effect (the loader refuses it).
+    """
+    return t_event <= t_period + EVENT_SLACK

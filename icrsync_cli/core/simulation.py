@@ -29,7 +29,15 @@ from .metrics import (
     summary,
     true_fit,
 )
-from .model import ACKERMANN, POINT_TURN, Rover, Sequence, SteeringLimits
+from .model import (
+    ACKERMANN,
+    POINT_TURN,
+    Rover,
+    Sequence,
+    SteeringLimits,
+    event_due,
+    period_count,
+)
 from .plant import (
     ContactModel,
     FaultSchedule,
@@ -207,7 +215,7 @@ def simulate(
         limits=rover.steering,
         plant=plant_model(rover),
         T=T,
-        periods=int(round(sequence.duration / T)),
+        periods=period_count(sequence.duration, T),
         faults=fault_schedule(rover),
         contact=contact_model(P, rover.contact),
     )
@@ -301,7 +309,7 @@ def _dispatch(
     events = ctx.sequence.events
     i, target, arrivals = run.next_event, run.target, run.arrivals
     first = i
-    while i < len(events) and events[i].t <= t + 1e-9:
+    while i < len(events) and event_due(events[i].t, t):
         ev = events[i]
         target = event_target(ev.icr, ev.speed, ev.t)
         controller.set_target(target)

@@ -48,6 +48,8 @@ from icrsync_cli.core.model import (
     Sequence,
     SteeringLimits,
     Wheel,
+    event_due,
+    period_count,
 )
 
 __all__ = [
@@ -478,7 +480,7 @@ def _parse_yaml(raw: bytes, src: str) -> Any:
         ) from None
     _check_budget(text, src)
     try:
-        data = yaml.load(text, Loader=_SAFE_LOADER)
+        data = _load_unique(text, src)
     except yaml.constructor.ConstructorError as e:
         what = "YAML tag not allowed" if "tag" in str(e.problem) else "unsupported YAML"
         raise ConfigError(src, "", _yaml_message(e, what)) from None
@@ -546,6 +548,57 @@ def _check_budget(text: str, src: str) -> None:
                 )
     except yaml.YAMLError:
         return  # the loader reports it, with its position
+
+
+def _load_unique(text: str, src: str) -> Any:
+    """``yaml.load`` with ``_SAFE_LOADER``, refusing a key that appears twice in a mapping.
+
+    PyYAML keeps the last of duplicate keys; a second ``name:`` or ``{t: 1, t: 2}``
+    would then be accepted silently. The document is composed, checked, then
+    constructed by the same safe loader.
+    """
+    loader = _SAFE_LOADER(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_unique_keys(node, src)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def _check_unique_keys(root: yaml.Node, src: str) -> None:
+    """ConfigError naming the key path of the first duplicate key under ``root``."""
+    stack: list[tuple[yaml.Node, str]] = [(root, "")]
+    seen_nodes: set[int] = set()  # an alias repeats a node; check it once
+    while stack:
+        node, path = stack.pop()
+        if id(node) in seen_nodes:
+            continue
+        seen_nodes.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            first: dict[tuple[str, str], str] = {}
+            children = []
+            for key, value in node.value:
+                if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                    ident = (key.tag, key.value)
+                    mark = key.start_mark
+                    line = f"line {mark.line + 1}, column {mark.column + 1}"
+                    if ident in first:
+                        raise ConfigError(
+                            src,
+                            _join(path, str(key.value)),
+                            f"duplicate key {_fmt_str(str(key.value))} at {line} (first at "
+                            f"{first[ident]}); each key may appear once",
+                        )
+                    first[ident] = line
+                    children.append((value, _join(path, str(key.value))))
+                else:
+                    children.append((value, path))
+            stack.extend(reversed(children))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((v, f"{path}[{i}]") for i, v in reversed(list(enumerate(node.value))))
 
 
 def _yaml_message(e: yaml.YAMLError, what: str) -> str:
@@ -1067,8 +1120,36 @@ def sequence_from_dict(data: Any, source: str, rover: Rover) -> Sequence:
             "shorten the sequence or lower rate_hz",
         )
 
+    _check_periods(events, duration, rover.controller, src, "duration" in d)
     _check_reachable(events, src, rover, mode)
     return Sequence(name=name, mode=mode, events=tuple(events), duration=duration, rover=rover_key)
+
+
+def _check_periods(
+    events: list[Event], duration: float, gains: ControllerGains, src: str, given: bool
+) -> None:
+    """At least one control period, and every event due at one of them (no silent drop)."""
+    T = gains.T
+    n = period_count(duration, T)
+    where = f"duration {_fmt_num(duration)} s" + ("" if given else " (the default)")
+    if n < 1:
+        raise ConfigError(
+            src,
+            "duration",
+            f"{where} at controller.rate_hz {_fmt_num(gains.rate_hz)} Hz is "
+            f"{_fmt_num(duration / T)} periods of {_fmt_num(T)} s, which rounds to none; "
+            "lengthen the sequence or raise rate_hz",
+        )
+    last_start = (n - 1) * T
+    k = len(events) - 1
+    if not event_due(events[k].t, last_start):
+        raise ConfigError(
+            src,
+            f"events[{k}].t",
+            f"event at {_fmt_num(events[k].t)} s comes after the last control period starts "
+            f"({_fmt_num(last_start)} s: {where} at {_fmt_num(gains.rate_hz)} Hz), so it "
+            "would never take effect; lengthen duration or move the event earlier",
+        )
 
 
 def _mode(value: Any, src: str) -> str:
