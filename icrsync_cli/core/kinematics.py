@@ -62,7 +62,10 @@ def wrap_axis(angle: np.ndarray | float) -> np.ndarray:
         Same shape, rad, in ``[-pi/2, pi/2)``.
     """
     a = np.asarray(angle, dtype=float)
-    return a - math.pi * np.floor(a / math.pi + 0.5)
+    r = a - math.pi * np.floor(a / math.pi + 0.5)
+    # a / pi rounds: within an ulp of -pi/2 the floor can miss by one.
+    r = np.where(r < -HALF_PI, r + math.pi, r)
+    return np.where(r >= HALF_PI, r - math.pi, r)
 
 
 def axis_angle_near(angle: np.ndarray | float, reference: np.ndarray | float) -> np.ndarray:
