@@ -190,3 +190,45 @@ def test_sideways_round_trip_is_reached_without_a_clipped_command(rover_name, co
     assert s["commands_saturated"] == 0
     assert s["plan_infeasible"] == 0
     assert s["limits"]["max_rate_ratio"] <= 1.0 + 1e-9
+
+
+# ---------------------------------------------------------------------------
+# The run-time frontier guard
+# ---------------------------------------------------------------------------
+
+
+def test_guard_continues_from_the_side_the_wheel_is_on_or_holds():
+    """Point turn from (1, 0.6), on the frontier of the left wheels (at ±90°), to
+    (1, 0.3): the left wheels' angles go to about +90° - x. Wheels sitting at +90°
+    take the way; at -90° they would have to pass their stop, so the guard holds."""
+    P = default_rover().positions
+    q0 = np.array([1.0, 0.6])
+    n = kin.icr_to_n((1.0, 0.3))
+    s0 = kin.steering_angles(P, q0, kin.CARTESIAN)
+    left = P[:, 1] > 0
+    at_plus = np.where(left, HALF_PI, s0)
+    q, route = kin.reachable_target(P, FULL, kin.CARTESIAN, n, q0, at_plus)
+    assert route == kin.ROUTE_NEAREST
+    np.testing.assert_allclose(q, [1.0, 0.3])
+    q, route = kin.reachable_target(P, FULL, kin.CARTESIAN, n, q0, np.where(left, -HALF_PI, s0))
+    assert route == kin.ROUTE_HOLD
+    np.testing.assert_array_equal(q, q0)
+
+
+@pytest.mark.parametrize("controller", ["sm", "to"])
+def test_guard_takes_the_other_way_and_says_so_in_the_status(controller):
+    """From sideways (every wheel at -90°) to straight ahead: the nearest chart
+    representative leaves the stop on the wrong side, the other one is taken, and
+    ``route`` in the records (``/controller/status``) says so."""
+    rover = default_rover()
+    events = [
+        {"t": 1.0, "icr": [math.inf, 0.0], "speed": 0.0},
+        {"t": 2.0, "icr": [0.0, -math.inf], "speed": 0.0},
+    ]
+    data = {"name": "s", "mode": "ackermann", "duration": 25.0, "events": events}
+    sequence = sequence_from_dict(data, "s.yaml", rover)
+    ctrl = make_controller(controller, rover, sequence.mode)
+    result = simulate(rover, sequence, ctrl, np.random.default_rng(0), keep_records=True)
+    routes = {r.route for r in result.records if r.t >= 2.0}
+    assert routes == {kin.ROUTE_OTHER_WAY}
+    assert result.summary["arrivals"][1]["arrival_s"] is not None

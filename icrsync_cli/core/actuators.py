@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .bounds import time_into_band
 from .model import SteeringLimits
 
 #: Largest (N,) array the per-wheel loops handle; larger ones go to numpy.
@@ -296,9 +297,8 @@ def rest_to_rest_time(delta_s: np.ndarray, limits: SteeringLimits) -> float:
     d = np.abs(np.asarray(delta_s, dtype=float))
     if d.size == 0:
         return 0.0
-    Om, A = limits.max_rate, limits.max_accel
-    t = np.where(d <= Om * Om / A, 2.0 * np.sqrt(d / A), d / Om + Om / A)
-    return float(np.max(t))
+    # The moving-state bound from rest, into a point (core/bounds.py, one formula).
+    return float(np.max(time_into_band(d, 0.0, limits.max_rate, limits.max_accel, 0.0, 0.0)))
 
 
 def command_infeasible(

@@ -7,7 +7,7 @@ them into plain data (SI units, degrees where the key says so).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -173,7 +173,8 @@ class Arrival:
     target_angles : (N,) ndarray
         Goal angles, rad.
     lower_bound_s : float
-        Lower bound on the transition time, s.
+        Lower bound on the transition time, s: the largest of ``wheel_bounds`` over
+        the wheels active at arrival (or, until then, now).
     icr : tuple of float
         The event's ICR, m.
     arrival_s : float
@@ -182,6 +183,9 @@ class Arrival:
         Sum of the per-period RMSE over the window, rad.
     periods, saturated : int
         Periods in the window, and those with a saturated command.
+    wheel_bounds : (N,) ndarray
+        Each wheel's least time into its arrival set from its state at the event,
+        s (``bounds.arrival_bounds``); empty keeps ``lower_bound_s`` as given.
     """
 
     t: float
@@ -192,6 +196,11 @@ class Arrival:
     rmse_sum: float = 0.0
     periods: int = 0
     saturated: int = 0
+    wheel_bounds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+#: Rounding allowed when arrival is checked against its bound, s.
+BOUND_SLACK = 1e-6
 
 
 def arrived(angle: np.ndarray, rate: np.ndarray, goal: np.ndarray, active: np.ndarray) -> bool:
@@ -213,12 +222,22 @@ def arrival_step(
     t_end: float,
 ) -> Arrival:
     """``arrival`` after one more period ending at ``t_end`` with true ``angle``/``rate``."""
-    arrival_s = arrival.arrival_s
-    if math.isnan(arrival_s) and arrived(angle, rate, arrival.target_angles, active):
-        arrival_s = round(max(0.0, t_end - arrival.t), 9)
+    arrival_s, bound = arrival.arrival_s, arrival.lower_bound_s
+    if math.isnan(arrival_s):
+        if arrival.wheel_bounds.size:  # over the wheels active now
+            b = arrival.wheel_bounds[active]
+            bound = float(b.max()) if b.size else 0.0
+        if arrived(angle, rate, arrival.target_angles, active):
+            arrival_s = round(max(0.0, t_end - arrival.t), 9)
+            # The bound is a bound (README, "Arrival and its lower bound"): beating
+            # it means the bound or the plant is wrong, never a fast controller.
+            assert arrival_s >= bound - BOUND_SLACK, (
+                f"arrival {arrival_s} s beats its lower bound {bound} s (event at {arrival.t} s)"
+            )
     return replace(
         arrival,
         arrival_s=arrival_s,
+        lower_bound_s=bound,
         rmse_sum=arrival.rmse_sum + rmse,
         periods=arrival.periods + 1,
         saturated=arrival.saturated + int(saturated),

@@ -14,10 +14,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import rest_to_rest_time
+from .bounds import arrival_bounds
 from .contact import _drive_speeds, _icr_scale, drive_speeds_from_icr
 from .controllers import ChartState, Command, Controller, Measurement, Target
 from .metrics import (
+    ARRIVAL_ANGLE,
+    ARRIVAL_RATE,
     Arrival,
     Totals,
     add_estimate,
@@ -31,6 +33,8 @@ from .metrics import (
 )
 from .model import (
     ACKERMANN,
+    FAULT_BLOCKED,
+    FAULT_SLOW,
     POINT_TURN,
     Rover,
     Sequence,
@@ -101,6 +105,9 @@ class StepRecord:
         The controller's ICR estimate this period, and ``estimate_cov`` (4, 4).
     detections : tuple of (int, str)
         Wheels the controller deactivated this period, with the reason.
+    route : str
+        The run-time frontier guard's choice at the last new target
+        (``Command.route``).
     """
 
     t: float
@@ -127,6 +134,7 @@ class StepRecord:
     estimate: ChartState | None = None
     estimate_cov: np.ndarray | None = None
     detections: tuple[tuple[int, str], ...] = ()
+    route: str = "nearest"
 
 
 @dataclass
@@ -314,12 +322,42 @@ def _dispatch(
         target = event_target(ev.icr, ev.speed, ev.t)
         controller.set_target(target)
         goal = kin.steering_angles_from_n(ctx.positions, target.n)
-        bound = rest_to_rest_time(goal - run.plant.angle, ctx.limits)
-        arrivals = (*arrivals, Arrival(ev.t, goal, bound, ev.icr))
+        wheels = _event_bounds(ctx, run.plant, goal)
+        bound = float(wheels[run.active].max()) if run.active.any() else 0.0
+        arrivals = (*arrivals, Arrival(ev.t, goal, bound, ev.icr, wheel_bounds=wheels))
         i += 1
     if i == first:
         return run, ()
     return replace(run, target=target, arrivals=arrivals, next_event=i), tuple(range(first, i))
+
+
+def _event_bounds(ctx: _Context, plant: PlantState, goal: np.ndarray) -> np.ndarray:
+    """Each wheel's least time into its arrival set from the true state (core/bounds).
+
+    From the motor side of each unit under its TRUE limits. A backlash widens the
+    band by half its play and, like a blocked or slow fault (which stops a unit at
+    once), leaves only reaching the band as the bound (README, "Arrival and its
+    lower bound").
+    """
+    model = ctx.plant
+    index = {name: i for i, name in enumerate(ctx.rover.wheel_names)}
+    free = model.backlash > 0.0
+    for fault in ctx.rover.faults:
+        if fault.kind in (FAULT_BLOCKED, FAULT_SLOW):
+            free = free.copy()
+            free[index[fault.wheel]] = True
+    return arrival_bounds(
+        plant.units.angle,
+        plant.units.rate,
+        goal,
+        model.max_rate,
+        model.max_accel,
+        model.min_angle,
+        model.max_angle,
+        ARRIVAL_ANGLE + 0.5 * model.backlash,
+        ARRIVAL_RATE,
+        free,
+    )
 
 
 def _control(
@@ -366,6 +404,7 @@ def _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated
         estimate=command.estimate,
         estimate_cov=command.estimate_cov,
         detections=command.detections,
+        route=command.route,
     )
 
 

@@ -138,6 +138,13 @@ def _schema(name: str, description: str, properties: dict[str, Any]) -> tuple[st
     }
 
 
+def _optional(key: str, *args: Any) -> tuple[str, dict]:
+    """``_schema(*args)`` with ``key`` not required (logs written before it lack it)."""
+    name, schema = _schema(*args)
+    schema["required"] = [k for k in schema["required"] if k != key]
+    return name, schema
+
+
 _ICR_N = _array(
     "ICR as a unit vector on the sphere (homogeneous coordinates n = [x, y, 1] / norm), "
     "dimensionless",
@@ -290,7 +297,8 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
             "yaw": _num("heading, rad"),
         },
     ),
-    "/controller/status": _schema(
+    "/controller/status": _optional(
+        "route",
         "icrsync.ControllerStatus",
         "Controller status flags; further free-form fields may follow.",
         {
@@ -301,6 +309,14 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
             "infeasible": {
                 "type": "boolean",
                 "description": "true when the target could not be reached within limits (no unit)",
+            },
+            "route": {
+                "type": "string",
+                "enum": ["nearest", "other_way", "hold"],
+                "description": (
+                    "run-time frontier guard at the last new target: the nearest way, "
+                    "the other way round (the nearest crosses a frontier), or hold"
+                ),
             },
         },
     ),

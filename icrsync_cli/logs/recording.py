@@ -273,7 +273,7 @@ class MessageRecorder:
         raw(
             "/controller/status",
             t,
-            f'{jt},"saturated":{saturated},"infeasible":{infeasible}}}'.encode(),
+            f'{jt},"saturated":{saturated},"infeasible":{infeasible},"route":"{rec.route}"}}'.encode(),
         )
         angle, rate = _jfloats(rec.actual_angle.tolist()), _jfloats(rec.actual_rate.tolist())
         raw("/steering/actual", te, f'{jte},"angle":{angle},"rate":{rate}}}'.encode())
@@ -345,7 +345,12 @@ class MessageRecorder:
         w(
             "/controller/status",
             t,
-            {"t": t, "saturated": rec.saturated, "infeasible": rec.infeasible},
+            {
+                "t": t,
+                "saturated": rec.saturated,
+                "infeasible": rec.infeasible,
+                "route": rec.route,
+            },
         )
         w(
             "/steering/actual",

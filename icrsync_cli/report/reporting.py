@@ -31,6 +31,20 @@ def unreached(summary: dict) -> int:
     )
 
 
+def too_short(summary: dict) -> int:
+    """Events whose lower bound is under ``MIN_TIMED_TRANSITION_S``: not timed."""
+    return sum(1 for a in summary["arrivals"] if a["lower_bound_s"] < MIN_TIMED_TRANSITION_S)
+
+
+def arrival_counts(summary: dict) -> str:
+    """``timed + unreached + too short = events``, as text with the cut-off stated."""
+    timed, missed, short = len(arrival_ratios(summary)), unreached(summary), too_short(summary)
+    return (
+        f"{timed} timed + {missed} not reached before the next event + {short} too short "
+        f"(bound < {MIN_TIMED_TRANSITION_S:g} s) = {timed + missed + short} events"
+    )
+
+
 def run_table(summary: dict) -> str:
     """A short metrics table for one run."""
     ratios = arrival_ratios(summary)
@@ -52,12 +66,8 @@ def run_table(summary: dict) -> str:
         ("final error", f"{summary['final_error_deg']:.4f}°"),
         (
             "arrival / bound",
-            (
-                f"mean {statistics.fmean(ratios):.2f} over {len(ratios)} transitions"
-                if ratios
-                else "no timed transition completed"
-            )
-            + f", {unreached(summary)} not reached before the next event",
+            (f"mean {statistics.fmean(ratios):.2f}" if ratios else "none timed")
+            + f"; {arrival_counts(summary)}",
         ),
         ("lateral force*", f"mean {summary['lateral_force_n']['mean']:.3f} N"),
         ("drive effort*", f"{summary['drive_effort']:.2f} N·s"),
@@ -132,6 +142,8 @@ def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
                 "arrival_ratio_mean": statistics.fmean(ratios) if ratios else None,
                 "transitions_timed": len(ratios),
                 "transitions_unreached": sum(unreached(s) for s in summaries),
+                "transitions_too_short": sum(too_short(s) for s in summaries),
+                "events": sum(len(s["arrivals"]) for s in summaries),
                 "commands_saturated": sum(s["commands_saturated"] for s in summaries),
             }
         )
@@ -183,7 +195,8 @@ def comparison_table(cells: list[dict]) -> str:
                 if c["drive_effort_pct_of_max"] is None
                 else f"{c['drive_effort_pct_of_max']:.2f}%",
                 ("–" if ratio is None else f"{ratio:.2f}")
-                + f" ({c['transitions_timed']} timed, {c['transitions_unreached']} unreached)",
+                + f" ({c['transitions_timed']} timed, {c['transitions_unreached']} unreached, "
+                f"{c['transitions_too_short']} short, of {c['events']})",
                 str(c["commands_saturated"]),
             )
         )
@@ -191,15 +204,16 @@ def comparison_table(cells: list[dict]) -> str:
         head,
         rows,
         "* contact model output (MATH.md §10), not a hardware measurement; "
-        "± is the standard deviation over repeats",
+        "± is the standard deviation over repeats; arrival/bound over the timed events "
+        f"(short: bound < {MIN_TIMED_TRANSITION_S:g} s, not timed)",
     )
 
 
 def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
     """Per transition and controller: arrival, lower bound, ratio, RMSE, clipped.
 
-    Uses the first repeat of each cell. A transition is an event whose rest-to-rest
-    lower bound is at least ``MIN_TIMED_TRANSITION_S``.
+    Uses the first repeat of each cell. A transition is an event whose lower bound
+    (README, "Arrival and its lower bound") is at least ``MIN_TIMED_TRANSITION_S``.
     """
     head = (
         "sequence",
@@ -242,7 +256,8 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
         head,
         rows,
         "– : not reached before the next event (within 0.5° and slower than "
-        "0.005 rad/s); bound: MATH.md §11, from the state at the event",
+        "0.005 rad/s); bound: least time from the state at the event (README); events "
+        f"with a bound under {MIN_TIMED_TRANSITION_S:g} s are not listed",
     )
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from icrsync_cli.report.reporting import comparison_cells
+from icrsync_cli.report.reporting import MIN_TIMED_TRANSITION_S, comparison_cells
 
 from . import section
 from .common import TABLE_I, controllers, dash, md_table, table1_file
@@ -41,8 +41,9 @@ def build(ctx) -> str:
                 f"{c['summary']['final_error_deg']:.4f}°",
                 f"{c['lateral_force_mean_n']:.3f} N",
                 dash(c["drive_effort_pct_of_max"], ".2f") + " %",
-                f"{dash(ratio, '.2f')} ({c['transitions_timed']} timed, "
-                f"{c['transitions_unreached']} unreached)",
+                f"{dash(ratio, '.2f')} ({c['transitions_timed']} timed + "
+                f"{c['transitions_unreached']} unreached + {c['transitions_too_short']} short "
+                f"= {c['events']})",
                 str(c["commands_saturated"]),
             ]
         )
@@ -62,6 +63,7 @@ def build(ctx) -> str:
         + md_table(head, rows)
         + "\n\\* contact model (docs/theory.md, contact model), not a measurement. "
         "Arrival / bound: time until every wheel is within 0.5° and slower than "
-        "0.005 rad/s, over the rest-to-rest lower bound (docs/theory.md, the bound), "
-        "mean over the transitions that completed before the next event.\n"
+        "0.005 rad/s, over its lower bound from the wheels' state at the event (README, "
+        "Arrival and its lower bound), mean over the timed events that arrived before the "
+        f"next; short: bound under {MIN_TIMED_TRANSITION_S:g} s, not timed.\n"
     )
