@@ -1,4 +1,4 @@
-"""The per-wheel lower bound from a moving state (core/bounds.py) against brute force.
+"""The per-wheel arrival bound from a moving state (core/bounds.py) against brute force.
 
 The brute force is a linear program: piecewise-constant accelerations on a fine grid
 over a horizon T, exact double-integrator steps, ``|a| <= A``, ``|v| <= Ω`` at every
