@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import traceback
 from contextlib import contextmanager
@@ -13,42 +12,32 @@ from pathlib import Path
 
 import click
 
-from . import __version__
+from . import __version__, stopping
 
 EXIT_BAD_INPUT = 2
-EXIT_SIGINT = 130
-EXIT_SIGTERM = 143
 
 SHIPPED_SEQUENCES = ("sequences/point_turn.yaml", "sequences/ackermann.yaml")
 
 
-class _Stop:
-    """Set by SIGINT/SIGTERM; the run loop polls it and ends cleanly."""
+@contextmanager
+def _graceful_stop():
+    """A section where SIGINT/SIGTERM only ask the run loop to stop (``stopping``)."""
+    with stopping.cooperative() as stop:
+        yield _Stop(stop)
 
-    def __init__(self) -> None:
-        self.signum: int | None = None
+
+class _Stop:
+    """The run loops' ``should_stop``; ``exit_code`` is 130 or 143."""
+
+    def __init__(self, requested) -> None:
+        self._requested = requested
 
     def __call__(self) -> bool:
-        return self.signum is not None
+        return self._requested()
 
     @property
     def exit_code(self) -> int:
-        return EXIT_SIGTERM if self.signum == signal.SIGTERM else EXIT_SIGINT
-
-
-@contextmanager
-def _graceful_stop():
-    stop = _Stop()
-
-    def handler(signum, frame):
-        stop.signum = signum
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        return stopping.exit_code()
 
 
 def _finite(ctx, param, value):
@@ -100,6 +89,21 @@ def _check_outputs(outputs, inputs=()) -> None:
         _fail(str(err))
 
 
+def _interrupted() -> None:
+    """Exit 130/143 after a signal, once every ``with`` block has closed its files.
+
+    ``os._exit`` skips the interpreter's finalization: an exception raised inside a C
+    library (matplotlib's font code) can leave it in a state that aborts there.
+    """
+    click.echo("icrsync: interrupted", err=True)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(stopping.exit_code())
+
+
 class _OneLineErrors(click.Group):
     """A group whose usage errors are one line on stderr with exit status 2.
 
@@ -110,6 +114,22 @@ class _OneLineErrors(click.Group):
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, False, **extra)
+        with stopping.handlers():
+            try:
+                self._main(args, prog_name, complete_var, **extra)
+            except SystemExit as done:
+                # A signal that some library swallowed still ends in 130/143.
+                if stopping.requested() and done.code in (0, 1, None):
+                    _interrupted()
+                raise
+            except BaseException:
+                # Interrupted, or what a library made of it (enum wraps it in a
+                # RuntimeError, click in Abort): after a signal, one line and 130/143.
+                if not stopping.requested():
+                    raise
+                _interrupted()
+
+    def _main(self, args, prog_name, complete_var, **extra):
         try:
             rv = super().main(args, prog_name, complete_var, False, **extra)
         except click.UsageError as err:
@@ -119,7 +139,10 @@ class _OneLineErrors(click.Group):
         except click.ClickException as err:
             click.echo(f"icrsync: error: {err.format_message()}", err=True)
             sys.exit(err.exit_code)
-        except click.exceptions.Abort:
+        except click.exceptions.Abort as err:
+            if stopping.requested() or isinstance(err.__context__, KeyboardInterrupt):
+                click.echo("icrsync: interrupted", err=True)
+                sys.exit(stopping.exit_code())
             click.echo("icrsync: aborted", err=True)
             sys.exit(1)
         sys.exit(rv if isinstance(rv, int) else 0)
@@ -647,9 +670,16 @@ def poles(kv, ka, rate_hz):
 
     The transfer function is the paper's eq. 8 (MATH.md §5)."""
     from .core.controllers import closed_loop_poles
+    from .inputs.config import MAX_GAIN, MAX_RATE_HZ
 
-    if not (kv > 0 and ka > 0 and rate_hz > 0):
-        _fail("KV, KA and --rate-hz must be > 0")
+    # The rover file's bounds: finite, > 0, at most MAX_GAIN and MAX_RATE_HZ.
+    for name, value, hi in (
+        ("KV", kv, MAX_GAIN),
+        ("KA", ka, MAX_GAIN),
+        ("--rate-hz", rate_hz, MAX_RATE_HZ),
+    ):
+        if not 0.0 < value <= hi:  # NaN fails too
+            _fail(f"poles: {name} must be a number in (0, {hi:g}], got {value}")
     info = closed_loop_poles(kv, ka, 1.0 / rate_hz)
     click.echo(json.dumps(info, indent=2))
 

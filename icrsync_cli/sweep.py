@@ -35,6 +35,7 @@ import math
 import os
 import re
 import statistics
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from itertools import islice
@@ -44,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from . import stopping as signals
 from .core.controllers import CONTROLLERS
 from .core.model import Plant, Rover, Sequence
 from .experiment import NonFiniteError, RunRequest, execute
@@ -51,6 +53,7 @@ from .files import AtomicFile, OutputError
 from .inputs.config import ConfigError, rover_from_dict
 from .logs.recording import rover_to_dict
 from .report.reporting import arrival_ratios, unreached
+from .stopping import ignore_in_worker
 
 __all__ = [
     "METRIC_COLUMNS",
@@ -676,7 +679,7 @@ def _run_pool(jobs, workers, batch, finished, stopping) -> None:
 
     chunk = batch or 2 * workers
     pending: dict[Any, int] = {}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=ignore_in_worker) as pool:
 
         def top_up() -> None:
             if len(pending) > chunk:
@@ -698,83 +701,171 @@ def _run_pool(jobs, workers, batch, finished, stopping) -> None:
                 fut.cancel()
 
 
+#: Deadlines of the Dask path, s: connecting (handshake included), each later call
+#: (worker check, versions), and the longest wait for any one result.
+DASK_CONNECT_S = 10.0
+DASK_CALL_S = 30.0
+DASK_RESULT_S = 3600.0
+_POLL_S = 0.2
+_SCHEMES = ("tcp",)  # what a bare address can use: TLS needs a security setup
+
+
+def _with_deadline(fn, seconds: float, what: str, stopping):
+    """Call ``fn()`` in a daemon thread; give up after ``seconds`` or on a signal.
+
+    A peer that accepts and never answers would block ``Client`` or ``client.run``
+    forever (their own timeouts do not cover every stage of the handshake); here the
+    main thread only waits, polling the stop flag, so the command always ends.
+    """
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as err:  # reported in the main thread
+            box["error"] = err
+
+    worker = threading.Thread(target=target, daemon=True, name=f"icrsync {what}")
+    worker.start()
+    deadline = time.monotonic() + seconds
+    while worker.is_alive():
+        if stopping():
+            if signals.requested():  # SIGINT/SIGTERM: 130/143 like everywhere else
+                raise signals.error()
+            raise SweepError("--scheduler", f"interrupted while waiting for {what}")
+        if time.monotonic() > deadline:
+            raise SweepError("--scheduler", f"no answer to {what} within {seconds:g} s")
+        worker.join(_POLL_S)
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
+def _connect(scheduler: str, stopping):
+    import socket
+
+    from distributed import Client
+
+    _check_address(scheduler)
+    host, port = _host_port(scheduler)
+    try:  # a plain TCP connect first: a closed port or a dead host is one line at once
+        socket.create_connection((host, port), timeout=DASK_CONNECT_S).close()
+    except OSError as err:
+        raise SweepError(
+            "--scheduler", f"cannot connect to {scheduler}: {err.strerror or err}"
+        ) from None
+    try:
+        return _with_deadline(
+            lambda: Client(scheduler, timeout=f"{DASK_CONNECT_S:g}s"),
+            DASK_CONNECT_S + 5.0,
+            f"the Dask handshake with {scheduler}",
+            stopping,
+        )
+    except SweepError:
+        raise
+    except Exception as err:  # garbage bytes: any error (even a huge allocation) is one line
+        raise SweepError(
+            "--scheduler",
+            f"{scheduler} did not answer as a Dask scheduler ({type(err).__name__}: "
+            f"{str(err)[:200]})",
+        ) from None
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    from distributed.comm import parse_address, parse_host_port
+
+    _, location = parse_address(address)
+    host, port = parse_host_port(location)
+    return host, int(port)
+
+
 def _run_dask(jobs, scheduler, batch, finished, stopping) -> None:
     try:
-        from distributed import Client, as_completed
+        import distributed
     except ImportError:
         raise SweepError(
             "--scheduler",
             "running on a Dask cluster needs dask.distributed: pip install 'icrsync[dask]'",
         ) from None
     own = isinstance(scheduler, str)
-    if own:
-        _check_address(scheduler)
-        try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError, ValueError) as err:
-            raise SweepError(
-                "--scheduler", f"cannot connect to the Dask scheduler {scheduler}: {err}"
-            ) from None
-    else:
-        client = scheduler
+    client = _connect(scheduler, stopping) if own else scheduler
     try:
-        _check_workers(client)
-        threads = sum(client.nthreads().values()) or 1
+        _check_workers(client, stopping=stopping)
+        threads = _with_deadline(
+            lambda: sum(client.nthreads().values()) or 1, DASK_CALL_S, "nthreads", stopping
+        )
         chunk = batch or 2 * threads
-        index: dict[str, int] = {}
-        ac = as_completed()
+        index: dict[Any, int] = {}
 
         def submit() -> None:
             part = list(islice(jobs, chunk))
             if part:
                 futs = client.map(run_task, [task for _, task in part], pure=False)
                 for (i, _), fut in zip(part, futs, strict=True):
-                    index[fut.key] = i
-                ac.update(futs)
+                    index[fut] = i
 
         submit()
         submit()
-        for fut in ac:
-            row = fut.result()
-            finished(index.pop(fut.key), row)
-            fut.release()
+        last = time.monotonic()
+        while index:
+            try:  # a short wait, so that a signal or the deadline is seen in time
+                done, _ = distributed.wait(
+                    list(index), timeout=_POLL_S, return_when="FIRST_COMPLETED"
+                )
+            except TimeoutError:
+                done = set()
+            for fut in sorted(done, key=index.get):
+                finished(index.pop(fut), fut.result(timeout=DASK_CALL_S))
+                fut.release()
+                last = time.monotonic()
             if stopping():
-                client.cancel(list(ac.futures))
+                client.cancel(list(index))
                 break
+            if time.monotonic() - last > DASK_RESULT_S:
+                raise SweepError("--scheduler", f"no result for {DASK_RESULT_S:g} s")
             if len(index) <= chunk:
                 submit()
     finally:
         if own:
-            client.close()
+            try:
+                _with_deadline(client.close, DASK_CALL_S, "closing the client", lambda: False)
+            except SweepError:
+                pass  # a peer that stopped answering: the daemon thread goes with us
 
 
 def _check_address(address: str) -> None:
-    """Refuse a malformed address before ``Client`` (which then lingers on exit)."""
+    """Refuse a malformed address or a scheme we cannot use before ``Client``."""
     from distributed.comm import parse_address, parse_host_port
-    from distributed.comm.registry import backends
 
     try:
         scheme, location = parse_address(address)
-        if scheme not in backends:
-            raise ValueError(f"unknown scheme {scheme!r}; use one of {', '.join(sorted(backends))}")
-        if scheme in ("tcp", "tls", "ws", "wss"):
-            parse_host_port(location)
-    except ValueError as err:
+        if scheme not in _SCHEMES:
+            raise ValueError(f"scheme {scheme!r} is not supported; use tcp://HOST:PORT")
+        parse_host_port(location)
+    except (ValueError, TypeError) as err:
         raise SweepError(
             "--scheduler",
             f"{address!r} is not a Dask scheduler address like tcp://HOST:8786 ({err})",
         ) from None
 
 
-def _check_workers(client, wait_s: float = 30.0) -> None:
+def _check_workers(client, wait_s: float = 30.0, stopping=lambda: False) -> None:
     try:
-        client.wait_for_workers(1, timeout=wait_s)
+        _with_deadline(
+            lambda: client.wait_for_workers(1, timeout=wait_s), wait_s + 5.0, "workers", stopping
+        )
     except TimeoutError:
         raise SweepError(
             "--scheduler", f"the Dask cluster has no workers (waited {wait_s:g} s)"
         ) from None
     try:
-        versions = client.run(_worker_version)
+        versions = _with_deadline(
+            lambda: client.run(_worker_version), DASK_CALL_S, "the workers' versions", stopping
+        )
+    except SweepError:
+        raise
     except Exception as err:  # any worker-side failure means the same to the user
         raise SweepError(
             "--scheduler",

@@ -277,3 +277,34 @@ def test_the_cli_sweep_starts_without_planning_every_run(tmp_path, monkeypatch):
     )
     assert result.exit_code == 0, result.output
     assert seen["len"] == 2_000_000 and time.monotonic() - start < 30
+
+
+# --------------------------------------------------------------------- misc
+
+
+@pytest.mark.parametrize(
+    "args", [["inf", "inf"], ["1e308", "1e308"], ["nan", "1"], ["1", "4", "--rate-hz", "inf"]]
+)
+def test_poles_takes_the_rover_file_bounds(args):
+    result = CliRunner().invoke(main, ["poles", *args])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "must be a number in" in result.output
+
+
+def test_transition_table_of_an_interrupted_compare():
+    """The second controller stopped early: fewer arrivals; the table still prints."""
+    from icrsync_cli.report.reporting import transition_table
+
+    arrival = {
+        "t": 1.0,
+        "arrival_s": 5.0,
+        "lower_bound_s": 4.0,
+        "rmse_mean_deg": 0.1,
+        "commands_saturated": 0,
+    }
+    results = {
+        ("s", "sm"): [{"arrivals": [arrival, {**arrival, "t": 30.0}]}],
+        ("s", "nm"): [{"arrivals": [arrival]}],
+    }
+    table = transition_table(results)
+    assert table.count("\n") >= 4 and "t=30 s" in table

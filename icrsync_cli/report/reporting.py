@@ -235,6 +235,8 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
             if ref["lower_bound_s"] < MIN_TIMED_TRANSITION_S:
                 continue
             for ctrl, summary in cells:
+                if i >= len(summary["arrivals"]):  # an interrupted run ends early
+                    continue
                 a = summary["arrivals"][i]
                 arrival = a["arrival_s"]
                 rows.append(

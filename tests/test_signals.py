@@ -1,0 +1,126 @@
+"""SIGINT and SIGTERM at any moment, with real processes: exit 130/143, one line, no
+traceback, finished logs. Each timing waits for a marker of the phase it targets (a
+library mapped into the process, a file written), not for a fixed delay, so that the
+test hits the phase on a loaded machine too."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+EXE = [sys.executable, "-m", "icrsync_cli"]
+STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def _mapped(pid: int, needle: str) -> bool:
+    try:
+        return needle in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def _start(cmd, cwd: Path) -> subprocess.Popen:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, env=env
+    )
+
+
+def _wait_for(proc, ready, what: str, limit: float = 240) -> None:
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        if ready():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"ended before {what}: {proc.communicate()}")
+        time.sleep(0.01)
+    proc.kill()
+    pytest.fail(f"never reached {what}")
+
+
+def _stopped_cleanly(proc, signum) -> str:
+    proc.send_signal(signum)
+    _, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == STATUS[signum], stderr
+    assert "Traceback" not in stderr, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("icrsync:")]
+    assert lines and all("interrupted" in ln for ln in lines), stderr
+    return stderr
+
+
+def _finished(log: Path) -> bool:
+    with open(log, "rb") as f:
+        return make_reader(f).get_summary() is not None
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_signal_while_loading_the_inputs(tmp_path, signum):
+    """During start-up: the YAML library is loaded and a large file is being read."""
+    lines = [f"  - {{t: {i + 1}, icr: [1.0, 0.0], speed: 0.0}}" for i in range(9000)]
+    seq = tmp_path / "big.yaml"
+    seq.write_text("name: big\nmode: point_turn\nevents:\n" + "\n".join(lines) + "\n")
+    proc = _start([*EXE, "run", str(seq), "--out", str(tmp_path / "x.mcap")], tmp_path)
+    _wait_for(proc, lambda: _mapped(proc.pid, "_yaml"), "the YAML loader")
+    _stopped_cleanly(proc, signum)
+    assert not list(tmp_path.glob(".*.part"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_signal_while_compare_draws_figures(tmp_path, point_turn_file, signum):
+    proc = _start(
+        [*EXE, "compare", "nm", "--sequence", str(point_turn_file), "--out-dir", str(tmp_path)],
+        tmp_path,
+    )
+    _wait_for(proc, lambda: _mapped(proc.pid, "ft2font"), "the figures")
+    _stopped_cleanly(proc, signum)
+    assert _finished(tmp_path / "point_turn_nm.mcap")
+    assert not list(tmp_path.rglob(".*.part"))  # no half-written figure
+
+
+def test_signal_during_the_second_run_of_compare(tmp_path, point_turn_file):
+    """Between and during compare's runs: the table and summary.json of what finished."""
+    proc = _start(
+        [
+            *EXE,
+            "compare",
+            "nm",
+            "sm",
+            "--no-figures",
+            "--sequence",
+            str(point_turn_file),
+            "--out-dir",
+            str(tmp_path),
+        ],
+        tmp_path,
+    )
+    first = tmp_path / "point_turn_nm.mcap"
+    _wait_for(proc, first.exists, "the end of the first run")
+    _stopped_cleanly(proc, signal.SIGINT)
+    assert _finished(first)
+    assert (tmp_path / "summary.json").is_file()
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs /proc")
+def test_signal_while_a_large_sweep_runs(tmp_path, point_turn_file):
+    """A million-run sweep starts at once; SIGTERM ends it with the rows that finished,
+    and the pool's workers print nothing."""
+    out = tmp_path / "rows.csv"
+    proc = _start(
+        [*EXE, "sweep", str(point_turn_file), "--runs", "1000000", "--workers", "2"]
+        + ["--out", str(out)],
+        tmp_path,
+    )
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    _wait_for(proc, lambda: children.exists() and children.read_text().split(), "the pool")
+    stderr = _stopped_cleanly(proc, signal.SIGTERM)
+    done = int(stderr.split("interrupted after ")[1].split(" of ")[0])
+    assert len([ln for ln in out.read_text().splitlines() if ln]) == (1 + done if done else 0)
