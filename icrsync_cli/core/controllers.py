@@ -636,6 +636,11 @@ class SynchronizedController:
             route=self.route,
         )
 
+    def set_limits(self, limits) -> None:
+        """Plan and command with ``limits`` (what the slowest drive achieves) from now on."""
+        self.limits = limits
+        self.observer.limits = limits
+
     def _estimate(self, measurement: Measurement):
         """EKF update (or §III-B initialization) and fault detection (``IcrTracker``).
 
@@ -888,12 +893,16 @@ def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller
     simulated plant and faults, which it may learn of only through measurements.
     """
     rover = rover.nominal
-    if name == "sm":
-        return SynchronizedController(rover, mode, SMOptions(**options))
-    if name == "to":
-        from .optimal import TimeOptimalController, TOOptions
+    if name in ("sm", "to"):
+        from .coping import Coping
 
-        return TimeOptimalController(rover, mode, TOOptions(**options))
+        if name == "sm":
+            inner = SynchronizedController(rover, mode, SMOptions(**options))
+        else:
+            from .optimal import TimeOptimalController, TOOptions
+
+            inner = TimeOptimalController(rover, mode, TOOptions(**options))
+        return Coping(inner, rover.steering, rover.controller.T)
     if name == "nm":
         if options:
             raise ValueError(f"controller 'nm' takes no options, got {sorted(options)}")

@@ -1523,6 +1523,12 @@ class TimeOptimalController:
             route=self.route,
         )
 
+    def set_limits(self, limits: SteeringLimits) -> None:
+        """Plan with ``limits`` (what the slowest drive achieves): replan at the next step."""
+        self.limits = limits
+        self.observer.limits = limits
+        self._pending = True
+
     # -- internals ---------------------------------------------------------
     def _drifted(self, estimate: ChartState) -> bool:
         P = self.positions
