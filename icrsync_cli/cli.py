@@ -267,7 +267,15 @@ CONTROLLER_NAMES = ["sm", "nm", "to"]
     "--fault-detection/--no-fault-detection",
     default=True,
     show_default=True,
-    help="sm only: deactivate a wheel whose angle persistently disagrees with the estimated ICR.",
+    help="sm and to: deactivate a wheel whose angle persistently disagrees with the "
+    "estimated ICR, and let it back when it agrees again.",
+)
+@click.option(
+    "--estimator/--no-estimator",
+    default=True,
+    show_default=True,
+    help="sm and to: close the loop through the ICR EKF; --no-estimator closes it on the "
+    "controller's own plan, each drive on its own measured angle.",
 )
 @click.option(
     "--scene-hz",
@@ -290,6 +298,7 @@ def run(
     seed,
     summary_path,
     fault_detection,
+    estimator,
     scene_hz,
     max_log_bytes,
     log_format,
@@ -306,7 +315,7 @@ def run(
 
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
-    options = _controller_options(controller, saturation, fault_detection)
+    options = _controller_options(controller, saturation, fault_detection, estimator)
     bag = Path(out) if out else default_log_path(seq, controller).with_suffix("")
     out = output_path(out, default_log_path(seq, controller).name) if out else None
     out = out or default_log_path(seq, controller)
@@ -347,17 +356,27 @@ def run(
         sys.exit(stop.exit_code)
 
 
-def _controller_options(controller: str, saturation: str | None, fault_detection: bool) -> dict:
+def _controller_options(
+    controller: str, saturation: str | None, fault_detection: bool, estimator: bool = True
+) -> dict:
     options = {}
     if saturation is not None:
         if controller != "sm":
             _fail("--saturation applies to the sm controller only")
         options["saturation"] = saturation
     if not fault_detection:
-        if controller != "sm":
-            _fail("--no-fault-detection applies to the sm controller only")
+        if controller not in ("sm", "to"):
+            _fail("--no-fault-detection applies to the sm and to controllers only")
         options["fault_detection"] = False
+    if not estimator:
+        if controller not in ("sm", "to"):
+            _fail("--no-estimator applies to the sm and to controllers only")
+        options["estimator"] = False
     return options
+
+
+#: Controllers that take the estimator options (``--no-estimator``).
+ESTIMATOR_CONTROLLERS = ("sm", "to")
 
 
 @main.command()
@@ -395,6 +414,11 @@ def _controller_options(controller: str, saturation: str | None, fault_detection
 )
 @click.option("--no-figures", is_flag=True, help="Skip the comparison figures.")
 @click.option(
+    "--no-estimator",
+    is_flag=True,
+    help="sm and to run without the ICR EKF (closed on their own plan); nm is unchanged.",
+)
+@click.option(
     "--per-transition/--no-per-transition",
     default=True,
     show_default=True,
@@ -413,6 +437,7 @@ def compare(
     seed,
     repeats,
     no_figures,
+    no_estimator,
     per_transition,
     max_log_bytes,
     log_format,
@@ -466,8 +491,9 @@ def compare(
                 break
             out = _compare_log(out_dir, seq.name, ctrl, s, repeats)
             out = out.with_suffix("") if bags else out
+            options = {"estimator": False} if no_estimator and ctrl in ESTIMATOR_CONTROLLERS else {}
             request = RunRequest(
-                seq, rover, ctrl, s, {}, out, _attachments(path, rpath), log_format=log_format
+                seq, rover, ctrl, s, options, out, _attachments(path, rpath), log_format=log_format
             )
             try:
                 result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
@@ -803,6 +829,11 @@ def _parse_varies(ctx, param, values):
     "file systems when --scheduler is used).",
 )
 @_max_log_option
+@click.option(
+    "--no-estimator",
+    is_flag=True,
+    help="sm and to run without the ICR EKF (closed on their own plan), to compare.",
+)
 @click.pass_context
 def sweep(
     ctx,
@@ -817,6 +848,7 @@ def sweep(
     out,
     logs_dir,
     max_log_bytes,
+    no_estimator,
 ):
     """Run Monte Carlo variations of SEQUENCE and print mean and 95% intervals.
 
@@ -831,6 +863,11 @@ def sweep(
     with _user_errors(ctx):
         seq, rover, resolved_rover = load_sequence(sequence, rover_override=rover_path)
     controllers = list(dict.fromkeys(controllers or ("sm", "nm")))
+    options = {}
+    if no_estimator:
+        if not set(controllers) <= set(ESTIMATOR_CONTROLLERS):
+            _fail("--no-estimator applies to the sm and to controllers only; pass --controller")
+        options["estimator"] = False
     out = output_path(out or "runs/sweep/", f"{seq.name}.csv")
     inputs = (sequence, resolved_rover)
     _check_outputs([("--out", out)], inputs=inputs)
@@ -840,7 +877,9 @@ def sweep(
         _check_budget(sequence, RunRequest(seq, rover, "sm", 0, {}, logs_dir), max_log_bytes)
     workers = workers or os.cpu_count() or 1
     try:
-        tasks = SweepPlan(seq, rover, controllers, runs, varies, seed, logs=logs_dir)
+        tasks = SweepPlan(
+            seq, rover, controllers, runs, varies, seed, logs=logs_dir, options=options
+        )
         with (
             _graceful_stop() as stop,
             _user_errors(ctx),

@@ -210,7 +210,7 @@ CONTROLLER_OPTIONS: dict[str, dict[str, tuple]] = {
         "estimator": (True, False),
     },
     "nm": {},
-    "to": {"estimator": (True, False)},
+    "to": {"fault_detection": (True, False), "estimator": (True, False)},
 }
 
 _SEED_RE = re.compile(r"[0-9]{1,19}")

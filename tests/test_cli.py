@@ -206,6 +206,25 @@ def test_saturation_option_only_for_sm(point_turn_file, tmp_path):
     assert "--saturation" in result.stderr
 
 
+def test_to_takes_no_estimator_and_no_fault_detection(root, tmp_path):
+    """`to` accepts --no-estimator and --no-fault-detection; the options reach the
+    controller (they are in the summary) and a plan-only `to` carries no estimate."""
+    seq = tmp_path / "short.yaml"
+    seq.write_text(
+        "name: short\nmode: point_turn\n"
+        f"rover: {root / 'configs' / 'exomars.yaml'}\nduration: 4\n"
+        "events:\n  - {t: 1, icr: [0.0, 0.0], speed: 0.0}\n"
+    )
+    for flag, key in (("--no-estimator", "estimator"), ("--no-fault-detection", "fault_detection")):
+        summary = tmp_path / f"{key}.json"
+        argv = ["run", str(seq), "--controller", "to", flag, "--out", str(tmp_path / f"{key}.mcap")]
+        result = CliRunner().invoke(main, [*argv, "--summary", str(summary)])
+        assert result.exit_code == 0, result.output
+        s = json.loads(summary.read_text())
+        assert s["controller_options"] == {key: False}
+        assert ("estimate_error" in s) == (key != "estimator")
+
+
 def test_poles_command_reports_real_stable_poles():
     """Eq. 8 (MATH.md §5): the default gains give real poles inside the unit circle."""
     result = CliRunner().invoke(main, ["poles", "1.0", "4.0"])
@@ -317,6 +336,8 @@ def test_run_log_opens_in_foxglove(ackermann_log, root):
         (["plot", "missing.mcap"], "missing.mcap"),
         (["sweep", "sequences/point_turn.yaml", "--runs", "1", "--vary", "foo=1:2"], "--vary"),
         (["compare", "xx"], "xx"),
+        (["run", "sequences/point_turn.yaml", "--controller", "nm", "--no-estimator"], "sm and to"),
+        (["sweep", "sequences/point_turn.yaml", "--runs", "1", "--no-estimator"], "sm and to"),
     ],
 )
 def test_bad_options_are_one_line_with_exit_2(root, argv, needle):

@@ -162,3 +162,127 @@ def test_estimate_tracks_the_truth_without_noise(point_turn_file):
     result, _ = _simulate(point_turn_file, "sm")
     assert result.summary["estimate_error"]["max"] < math.radians(2.0)
     assert result.summary["estimate_error"]["mean"] < math.radians(0.5)
+
+
+# ---------------------------------------------------------------------------
+# Tracking that never hurts (issue: tracking in the loop)
+# ---------------------------------------------------------------------------
+
+
+def _rmse(path, controller, seed, noise=NOISE, faults=(), **options):
+    return _simulate(path, controller, seed, noise, faults, **options)[0].summary[
+        "steering_rmse_deg"
+    ]["mean"]
+
+
+@pytest.mark.parametrize("controller", ["sm", "to"])
+def test_the_estimator_is_no_worse_than_the_plan_alone_under_noise(point_turn_file, controller):
+    """README noise, paired seeds: the true-angle RMSE with the EKF in the loop is, on
+    average, no higher than with --no-estimator (the plan alone), within twice the
+    standard error of the paired difference."""
+    seeds = range(3)
+    diff = np.array(
+        [
+            _rmse(point_turn_file, controller, s)
+            - _rmse(point_turn_file, controller, s, estimator=False)
+            for s in seeds
+        ]
+    )
+    se = diff.std(ddof=1) / math.sqrt(len(diff))
+    assert diff.mean() <= 2.0 * se, diff
+
+
+def test_under_a_blocked_wheel_the_estimator_is_clearly_better(point_turn_file):
+    """With CL blocked at 45 s and README noise, the EKF with fault detection keeps the
+    other wheels synchronized; the plan alone cannot tell and drags all six: its mean
+    RMSE is more than five times higher, on every seed."""
+    fault = [Fault(wheel="CL", kind="blocked", t=45.0)]
+    for seed in (0, 1):
+        on = _rmse(point_turn_file, "sm", seed, faults=fault)
+        off = _rmse(point_turn_file, "sm", seed, faults=fault, estimator=False)
+        assert on * 5.0 < off, (seed, on, off)
+
+
+def test_a_blocked_wheel_is_never_reactivated(blocked):
+    """A blocked unit cannot follow the plan, so it never agrees with the estimate."""
+    (result, _), _ = blocked
+    assert result.summary["reactivations"] == []
+    assert not result.records[-1].active[2]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_slow_wheel_that_recovers_is_reactivated_within_5_s(point_turn_file, seed):
+    """FR reaches 30% of its commands from 30 s to 45 s (README noise): it is
+    deactivated, and reactivated within 5 s of its true angle coming back within
+    0.5° of the estimated ICR's."""
+    fault = Fault(wheel="FR", kind="slow", t=30.0, rate_scale=0.3, until=45.0)
+    result, rover = _simulate(point_turn_file, "sm", seed, NOISE, [fault])
+    s = result.summary
+    assert [d["wheel"] for d in s["deactivations"]] == ["FR"]
+    assert [r["wheel"] for r in s["reactivations"]] == ["FR"]
+    back = s["reactivations"][0]["t"]
+    agree = next(
+        r.t
+        for r in result.records
+        if r.t >= 45.0
+        and abs(r.actual_angle[1] - kin.steering_angles_from_n(rover.positions, r.estimate.n)[1])
+        <= math.radians(0.5)
+    )
+    assert agree <= back <= agree + 5.0, (agree, back)
+    assert result.records[-1].active.all()
+
+
+def test_reactivation_is_logged(tmp_path, point_turn_file):
+    """/faults gets a message with reason 'reactivated'; the summary lists it."""
+    sequence, rover, _ = load_sequence(point_turn_file)
+    fault = Fault(wheel="FR", kind="slow", t=30.0, rate_scale=0.3, until=45.0)
+    rover = dataclasses.replace(rover, faults=(fault,), sensors=NOISE)
+    out = tmp_path / "slow.mcap"
+    result = execute(RunRequest(sequence, rover, "sm", seed=0, out=out))
+    faults = read_log(out).topics["/faults"]
+    assert [(f["wheel"], f["reason"] == "reactivated") for f in faults] == [
+        ("FR", False),
+        ("FR", True),
+    ]
+    assert result.summary["reactivations"][0]["t"] == faults[1]["t"]
+
+
+@pytest.mark.parametrize("controller", ["sm", "to"])
+def test_five_of_six_wheels_in_dropout_from_the_start_hold_then_run(
+    tmp_path, point_turn_file, controller
+):
+    """FL..RL give no measurement for the first 5 s: the filter cannot start, the
+    controller holds its wheels and says why in /controller/status, then starts and
+    completes the run."""
+    sequence, rover, _ = load_sequence(point_turn_file)
+    faults = tuple(
+        Fault(wheel=w, kind="dropout", t=0.0, until=5.0) for w in ("FL", "FR", "CL", "CR", "RL")
+    )
+    rover = dataclasses.replace(rover, faults=faults, sensors=NOISE)
+    out = tmp_path / "dropout.mcap"
+    result = execute(RunRequest(sequence, rover, controller, seed=0, out=out))
+    assert result.periods == round(sequence.duration * rover.controller.rate_hz)
+    status = read_log(out).topics["/controller/status"]
+    held = [m for m in status if m["held"]]
+    assert held and held[0]["t"] == 0.0 and max(m["t"] for m in held) < 5.0
+    assert "1 of 6 wheels measured" in held[0]["reason"]
+    assert all(not m["held"] and m["reason"] == "" for m in status if m["t"] >= 5.0)
+    s = result.summary
+    assert s["final_error_deg"] <= 0.5 and s["deactivations"] == []
+    assert s["steering_rmse_deg"]["mean"] <= 0.05
+
+
+def test_a_slow_fault_may_end_a_blocked_one_may_not(root, tmp_path):
+    """`until:` is optional for a slow fault (the unit recovers) and refused for a
+    blocked one (one line naming the key)."""
+    from icrsync_cli.inputs.config import ConfigError, load_rover
+
+    base = (root / "configs" / "exomars.yaml").read_text()
+    slow = tmp_path / "slow.yaml"
+    fault = "{wheel: FR, kind: slow, t: 30, rate_scale: 0.3, until: 45}"
+    slow.write_text(base + f"faults:\n  - {fault}\n")
+    assert load_rover(slow).faults[0].until == 45.0
+    blocked = tmp_path / "blocked.yaml"
+    blocked.write_text(base + "faults:\n  - {wheel: CL, kind: blocked, t: 45, until: 50}\n")
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.until"):
+        load_rover(blocked)

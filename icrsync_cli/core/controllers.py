@@ -108,6 +108,11 @@ class Command:
         What the run-time frontier guard chose at the last new target
         (``kinematics.reachable_target``): ``"nearest"``, ``"other_way"`` or
         ``"hold"``; ``"nearest"`` for a controller without the guard.
+    reactivations : tuple of (int, str)
+        Wheels let back this period, with the reason.
+    status : str
+        Why the controller holds its wheels (e.g. too few wheels measured for its
+        estimator to start); empty when it steers.
     """
 
     rate: np.ndarray
@@ -120,6 +125,8 @@ class Command:
     estimate_cov: np.ndarray | None = None
     detections: tuple[tuple[int, str], ...] = ()
     route: str = kin.ROUTE_NEAREST
+    reactivations: tuple[tuple[int, str], ...] = ()
+    status: str = ""
 
 
 class Controller(Protocol):
@@ -473,16 +480,12 @@ class SMOptions:
         Fraction of the (reduced) acceleration limit planned for braking onto the
         target (polygon variant only); the rest absorbs the ``g`` term.
     estimator : bool
-        Feed back the EKF estimate of the ICR (paper §III-A, the default), or the
-        controller's own plan (exact only without noise).
+        Feed back the EKF estimate of the ICR (paper §III-A, the default), or, with
+        ``False``, the controller's own plan, each drive closing its loop on its own
+        measured angle (``DriveObserver``) and no wheel ever deactivated.
     fault_detection : bool
-        Deactivate a wheel whose angle persistently disagrees with the estimated
-        ICR (needs the estimator).
-    process_accel_std : float
-        White-acceleration process noise of the EKF, chart units per s^2. The
-        prediction is the controller's own plan, which the ramped drives follow
-        exactly, so it is small: a large value lets sensor noise into the plan and
-        asks the drives for accelerations they do not have.
+        Deactivate a wheel whose angle persistently disagrees with the prediction,
+        and let it back when it agrees again (needs the estimator).
     """
 
     saturation: str = SATURATION_POLYGON
@@ -490,22 +493,21 @@ class SMOptions:
     braking: float = 0.7
     estimator: bool = True
     fault_detection: bool = True
-    process_accel_std: float = 0.002
 
 
 def loop_estimators(
     rover: Rover,
     chart: str,
     initial_angles: np.ndarray,
+    initial_q: np.ndarray,
     estimator: bool,
-    process_accel_std: float,
     fault_detection: bool,
 ) -> tuple[DriveObserver, IcrTracker | None]:
     """The drive observer and, optionally, the ICR tracker a closed-loop controller owns.
 
     The run starts from the homed, aligned steering (the drives' own encoders after
-    homing), so the observer starts from ``initial_angles`` (N,) rad with a small
-    variance; the tracker is the EKF of paper §III with fault detection.
+    homing): the observer starts from ``initial_angles`` (N,) rad and the tracker
+    from the ICR ``initial_q`` they are aligned to, both with the homing variance.
     """
     observer = DriveObserver(
         initial_angles,
@@ -514,8 +516,30 @@ def loop_estimators(
         rover.sensors.angle_noise**2,
         initial_variance=HOMED_ANGLE_STD**2,
     )
-    tracker = IcrTracker(rover, chart, process_accel_std, fault_detection) if estimator else None
+    tracker = (
+        IcrTracker(rover, chart, initial_q, HOMED_ANGLE_STD**2, fault_detection)
+        if estimator
+        else None
+    )
     return observer, tracker
+
+
+def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndarray:
+    """Speed commands that bring deactivated drives back to their planned angles, rad/s.
+
+    ``sign(Δ) min(Omega_max, sqrt(2 braking A_max |Δ|))`` for ``Δ`` (N,) rad: the
+    braking speed of MATH.md §7, so a drive far behind (a slow unit that recovered)
+    arrives without the overshoot eq. 9 would give it.
+    """
+    return np.sign(delta) * np.minimum(
+        limits.max_rate, np.sqrt(2.0 * braking * limits.max_accel * np.abs(delta))
+    )
+
+
+def hold_command(observer: DriveObserver, limits, T: float) -> np.ndarray:
+    """Speed commands that bring every drive to rest within ``A_max``, rad/s, (N,)."""
+    rate = observer.profile_rate
+    return np.sign(rate) * np.maximum(np.abs(rate) - limits.max_accel * T, 0.0)
 
 
 class SynchronizedController:
@@ -560,8 +584,8 @@ class SynchronizedController:
             self.rover,
             self.chart,
             initial_angles,
+            q,
             self.options.estimator,
-            self.options.process_accel_std,
             self.options.fault_detection,
         )
         if self.tracker is not None:
@@ -585,17 +609,17 @@ class SynchronizedController:
 
     def step(self, measurement: Measurement) -> Command:
         angle_now = self.observer.update(measurement.angle)
-        detections: tuple[tuple[int, str], ...] = ()
-        estimate = cov = None
-        path = None
-        all_active = bool(self.active.all())
+        track = path = estimate = None
         if self.tracker is not None:
-            estimate, cov, detections, path = self._estimate(measurement)
-            state = estimate
-            if detections:
-                all_active = bool(self.active.all())
+            track = self.tracker.update(measurement.angle, measurement.rate, self.state.q)
+            if track is None:
+                return self._hold(self.tracker.status)
+            x = track.x
+            path = self._path_terms(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+            state = estimate = ChartState(self.chart, x[:2].copy(), x[2:].copy())
         else:
             state = self.state
+        all_active = bool(self.active.all())
         a, infeasible = self._acceleration(state, path, all_active)
         T = self.T
         if self.options.saturation == SATURATION_PAPER:
@@ -615,24 +639,36 @@ class SynchronizedController:
         qdot_next = np.array([qd0, qd1])
         plan = ChartState(self.chart, q_next, qdot_next)
         planned = kin.planned_angles(self.positions, q_next, self.chart, angle_now, self.limits)
+        # A deactivated wheel keeps following the plan, so that one which recovers
+        # can agree with the estimate again (a blocked one cannot).
         rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, T)
         if not all_active:
-            rate = np.where(self.active, rate, 0.0)
-        self.observer.predict(rate)
+            back = catch_up_command(planned - angle_now, self.limits, self.options.braking)
+            rate = np.where(self.active, rate, back)
+        self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
-        if self.tracker is not None:
-            # The prediction is the controller's plan (paper §III-A).
-            self.tracker.predict(np.array([q_next[0], q_next[1], qd0, qd1]))
+        if track is None:
+            return Command(
+                rate=rate,
+                angle=planned,
+                icr=plan.n,
+                plan=plan,
+                infeasible=infeasible,
+                route=self.route,
+            )
+        obs = self.observer
+        self.tracker.predict(q_next, qdot_next, obs.angle, obs.profile_rate, obs.error_variance)
         return Command(
             rate=rate,
             angle=planned if all_active else np.where(self.active, planned, np.nan),
-            icr=(estimate or plan).n,
+            icr=estimate.n,
             plan=plan,
             infeasible=infeasible,
             active=self.active.copy(),
             estimate=estimate,
-            estimate_cov=cov,
-            detections=detections,
+            estimate_cov=track.P,
+            detections=track.detections,
+            reactivations=track.reactivations,
             route=self.route,
         )
 
@@ -641,18 +677,17 @@ class SynchronizedController:
         self.limits = limits
         self.observer.limits = limits
 
-    def _estimate(self, measurement: Measurement):
-        """EKF update (or §III-B initialization) and fault detection (``IcrTracker``).
-
-        Returns the estimate, its covariance, the detections and the ``_path_terms``
-        of the estimate (None before the filter is initialized).
-        """
-        x, P, detections = self.tracker.update(measurement.angle, measurement.rate, self.state.q)
-        if x is None:
-            return None, None, (), None
-        path = self._path_terms(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
-        estimate = ChartState(self.chart, x[:2].copy(), x[2:].copy())
-        return estimate, P, detections, path
+    def _hold(self, status: str) -> Command:
+        """Bring the drives to rest within ``A_max`` while the tracker cannot start."""
+        rate = hold_command(self.observer, self.limits, self.T)
+        self.observer.predict(rate)
+        return Command(
+            rate=rate,
+            angle=np.full(rate.shape, np.nan),
+            icr=self.state.n,
+            active=self.active.copy(),
+            status=status,
+        )
 
     # -- internals ---------------------------------------------------------
     def _path_terms(self, q0: float, q1: float, v0: float, v1: float):

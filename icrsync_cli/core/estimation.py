@@ -45,6 +45,19 @@ class DriveObserver:
         Angle process variance per period, rad^2 (model error of the drive).
     initial_variance : float, optional
         Variance of ``initial_angle``, rad^2; default ``R`` (a first measurement).
+
+    Attributes
+    ----------
+    P : (N,) ndarray
+        The variance the gain is computed from, rad^2 (it includes ``Q``).
+    error_variance : (N,) ndarray
+        The variance of the angle error when the drive runs its ramp exactly (a
+        healthy unit: no process error), rad^2: ``V⁺ = (1 - K)² V + K² R`` with the
+        gain actually used, started from 0. It is what a drive following a plan from
+        this estimate misses the plan by (``tracking``). It starts from 0, not from
+        ``initial_variance``: a homing error offsets the drive's zero, so the drive
+        still executes exactly what it is told in its own angles (to the plan, that
+        error is a bias of the sensor, not of the execution).
     """
 
     def __init__(
@@ -63,6 +76,7 @@ class DriveObserver:
         self.R = float(R)
         self.Q = float(Q)
         self.P = np.full_like(self.angle, self.R if initial_variance is None else initial_variance)
+        self.error_variance = np.zeros_like(self.P)
 
     def update(self, measured_angle: np.ndarray) -> np.ndarray:
         """Correct with measured angles (NaN entries are skipped); returns the estimate."""
@@ -71,7 +85,8 @@ class DriveObserver:
         all_ok = bool(ok.all())
         if self.R <= 0.0:
             self.angle = z.copy() if all_ok else np.where(ok, z, self.angle)
-            self.P = np.zeros_like(self.P)
+            self.P = np.where(ok, 0.0, self.P)
+            self.error_variance = np.where(ok, 0.0, self.error_variance)
             return self.angle
         if all_ok:
             K = self.P / (self.P + self.R)
@@ -80,10 +95,16 @@ class DriveObserver:
             K = np.where(ok, self.P / (self.P + self.R), 0.0)
             self.angle = self.angle + K * np.where(ok, z - self.angle, 0.0)
         self.P = (1.0 - K) * self.P
+        self.error_variance = (1.0 - K) ** 2 * self.error_variance + K * K * self.R
         return self.angle
 
-    def predict(self, command: np.ndarray) -> None:
-        """Advance the model by one period under the speed command, rad/s."""
+    def predict(self, command: np.ndarray, untrusted: np.ndarray | None = None) -> None:
+        """Advance the model by one period under the speed command, rad/s.
+
+        ``untrusted`` (N,) bool marks wheels whose drive is known not to follow its
+        model (deactivated for a fault): their variance grows by ``R`` per period, so
+        their estimate follows the measurements instead of the ramp.
+        """
         lim = self.limits
         Om, lo, hi = lim.max_rate, lim.min_angle, lim.max_angle
         if _small(command, self.profile_rate, self.angle):
@@ -106,22 +127,18 @@ class DriveObserver:
                 self.profile_rate, target, lim.max_accel, self.T
             )
             self.angle = np.clip(self.angle + distance, lo, hi)
-        self.P = self.P + self.Q
+        if untrusted is not None and np.any(untrusted):
+            grow = np.where(untrusted, max(self.R, VARIANCE_FLOOR), self.Q)
+            self.P = self.P + grow
+            self.error_variance = self.error_variance + grow
+        else:
+            self.P = self.P + self.Q
 
 
 # ---------------------------------------------------------------------------
 # The ICR extended Kalman filter (paper §III, MATH.md §3 and §9)
 # ---------------------------------------------------------------------------
 
-try:  # the LAPACK gufunc behind np.linalg.solve, without its ~4 µs of checks
-    from numpy.linalg._umath_linalg import solve as _gufunc_solve
-
-    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``np.linalg.solve`` for a (4, 4) system known to be regular."""
-        return _gufunc_solve(a, b, signature="dd->d")
-
-except ImportError:  # pragma: no cover - a numpy without the private module
-    _solve = np.linalg.solve
 
 #: Variance used in place of a zero sensor variance (an exact sensor), rad^2 or
 #: rad^2/s^2, so that the innovation covariance stays invertible.
@@ -181,14 +198,106 @@ def state_transition(T: float) -> np.ndarray:
     return F
 
 
-def nees(x_true: np.ndarray, x_est: np.ndarray, P: np.ndarray) -> float:
-    """Normalized estimation error squared ``eᵀ P⁻¹ e`` with ``e = x_true - x_est``.
+def kalman_update(
+    x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """EKF measurement update in information form, on stacked arrays.
 
+    The gain ``K = P⁺ Hᵀ W`` with ``P⁺ = (P⁻¹ + HᵀWH)⁻¹`` equals the textbook
+    ``P Hᵀ S⁻¹``; only 4×4 systems are solved whatever the number of rows. The
+    covariance is formed with the Joseph form. A row with weight 0 is not used.
+
+    Parameters
+    ----------
+    x : (..., 4) ndarray
+        Prior state.
+    P : (..., 4, 4) ndarray
+        Prior covariance (may be singular).
+    y : (..., m) ndarray
+        Innovation ``z - h(x)``; 0 on unused rows.
+    H : (..., m, 4) ndarray
+        Measurement Jacobian at ``x``.
+    w : (..., m) ndarray
+        Inverse measurement variances ``1 / R``; 0 on unused rows.
+
+    Returns
+    -------
+    x_post : (..., 4) ndarray
+    P_post : (..., 4, 4) ndarray
+    nis : (...) ndarray
+        ``yᵀ S⁻¹ y`` with ``S = H P Hᵀ + R`` over the used rows.
+    """
+    Ht = np.swapaxes(H, -1, -2)
+    HtW = Ht * w[..., None, :]  # (..., 4, m)
+    eye = np.eye(4)
+    K = np.linalg.solve(eye + P @ (HtW @ H), P) @ HtW  # = P Hᵀ S⁻¹
+    dx = (K @ y[..., None])[..., 0]
+    IKH = eye - K @ H
+    r = np.divide(1.0, w, out=np.zeros_like(w), where=w > 0.0)
+    P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + (K * r[..., None, :]) @ np.swapaxes(K, -1, -2)
+    P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
+    # S⁻¹ y = R⁻¹ (y - H K y), so the NIS needs no m×m solve.
+    nis = np.sum(y * (w * (y - (H @ dx[..., None])[..., 0])), axis=-1)
+    return x + dx, P_new, nis
+
+
+def execution_covariance(
+    J: np.ndarray, M: np.ndarray, angle_variance: np.ndarray, floor: np.ndarray
+) -> np.ndarray:
+    """Prior covariance of the ICR state when the drives execute the controller's plan.
+
+    Each drive turns, by its ramp, from the angle its observer believes to the
+    planned one, so it ends off the plan by its observer's error ``d_i`` (variance
+    ``angle_variance``), whatever the error of the estimate the plan was made from
+    (``docs/results.md``, "Tracking in the loop"). The state that best explains the
+    wheels is then off by ``e_q = J⁺ d`` and, as the rates are executed exactly,
+    ``e_q̇ = -J⁺ M e_q`` (the rate rows of eq. 12 held fixed). ``floor`` adds what
+    this leaves out (rank 2 otherwise).
+
+    Parameters
+    ----------
+    J : (..., N, 2) ndarray
+        ``∂s/∂q`` of the wheels in use, rad per chart unit.
+    M : (..., N, 2) ndarray
+        ``∂(J q̇)/∂q`` of the same wheels (eq. 12), rad/s per chart unit.
+    angle_variance : (..., N) ndarray
+        Variance of each drive's execution error, rad².
+    floor : (4, 4) or (..., 4, 4) ndarray
+
+    Returns
+    -------
+    ndarray, shape (..., 4, 4)
+    """
+    Jt = np.swapaxes(J, -1, -2)
+    Jp = np.linalg.solve(Jt @ J, Jt)  # J⁺, (..., 2, N)
+    E = np.concatenate([Jp, -(Jp @ M) @ Jp], axis=-2)  # (..., 4, N)
+    return (E * angle_variance[..., None, :]) @ np.swapaxes(E, -1, -2) + floor
+
+
+def nees(x_true: np.ndarray, x_est: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Normalized estimation error squared ``eᵀ P⁻¹ e``, ``e = x_true - x_est``.
+
+    Stacked: ``x_true`` and ``x_est`` (..., n), ``P`` (..., n, n); returns (...).
     The chart difference is taken as is (no angle wrapping), so compare states in the
     same chart representative.
     """
     e = np.asarray(x_true, dtype=float) - np.asarray(x_est, dtype=float)
-    return float(e @ np.linalg.solve(np.asarray(P, dtype=float), e))
+    P = np.asarray(P, dtype=float)
+    return np.sum(e * np.linalg.solve(P, e[..., None])[..., 0], axis=-1)[()]
+
+
+def chi2_band(dof: int, samples: int, p: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``p`` interval of the mean of ``samples`` independent chi-square(dof).
+
+    ``(F⁻¹((1-p)/2; n) / samples, F⁻¹((1+p)/2; n) / samples)`` with ``n = dof·samples``:
+    the band a consistent filter's averaged NEES (``dof`` = state size) or NIS lies
+    in with probability ``p``.
+    """
+    from scipy.stats import chi2  # a report-time helper: keep scipy out of the hot import
+
+    n = int(dof) * int(samples)
+    lo, hi = chi2.ppf([0.5 * (1.0 - p), 0.5 * (1.0 + p)], n)
+    return float(lo) / samples, float(hi) / samples
 
 
 def _chi2_sf(x: float, dof: int) -> float:
@@ -444,13 +553,20 @@ class IcrEKF:
         Z, rate, _ = self._model(x)
         return np.concatenate([kin.angles_from_UW(-Z.imag, Z.real), rate])
 
+    def predicted(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``h(x)`` (2N,) and ``H`` (2N, 4) at ``x`` from one evaluation of the model."""
+        Z, rate, H = self._model(np.asarray(x, dtype=float))
+        return np.concatenate([kin.angles_from_UW(-Z.imag, Z.real), rate]), H
+
     def measurement_jacobian(self, x: np.ndarray | None = None) -> np.ndarray:
         """``H = ∂h/∂x = [[J, 0], [M, J]]`` (eq. 12), shape (2N, 4)."""
         x = self._x if x is None else np.asarray(x, dtype=float)
         return self._model(x)[2]
 
     # -- filter ---------------------------------------------------------------
-    def predict(self, x_pred: np.ndarray | None = None) -> np.ndarray:
+    def predict(
+        self, x_pred: np.ndarray | None = None, P_pred: np.ndarray | None = None
+    ) -> np.ndarray:
         """Time update; returns the predicted state.
 
         Parameters
@@ -458,7 +574,10 @@ class IcrEKF:
         x_pred : (4,) ndarray, optional
             The controller's planned next state ``[q, q̇]`` (paper §III-A: "the
             prediction of the state is taken from the controller output"). Without it,
-            ``x = F x`` (eq. 13). The covariance is always ``F P Fᵀ + Q``.
+            ``x = F x`` (eq. 13).
+        P_pred : (4, 4) ndarray, optional
+            The covariance of that prediction when the caller knows it (the drives'
+            execution error, ``execution_covariance``); without it ``F P Fᵀ + Q``.
         """
         if x_pred is None:
             self._x = self.F @ self._x
@@ -467,12 +586,27 @@ class IcrEKF:
             if x_pred.shape != (4,):
                 raise ValueError("x_pred must have shape (4,)")
             self._x = x_pred.copy()
-        F = self.F
-        self._P = F @ self._P @ F.T + self.Q
+        if P_pred is None:
+            F = self.F
+            self._P = F @ self._P @ F.T + self.Q
+        else:
+            P_pred = np.asarray(P_pred, dtype=float)
+            if P_pred.shape != (4, 4):
+                raise ValueError("P_pred must have shape (4, 4)")
+            self._P = 0.5 * (P_pred + P_pred.T)
         return self._x.copy()
 
-    def update(self, z: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+    def update(
+        self,
+        z: np.ndarray,
+        active: np.ndarray | None = None,
+        offset: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Measurement update with ``z = [s, ṡ]`` (2N,); returns the updated state.
+
+        ``offset`` (2N,) rad and rad/s is added to the model ``h(x)``: the part of the
+        measurement the caller predicts and no ICR state explains (the drives' own
+        ramps, ``tracking``).
 
         Non-finite entries of ``z`` (dropouts) and both rows of inactive wheels are not
         used, nor a wheel the predicted ICR sits on. Angle innovations are folded with
@@ -488,6 +622,8 @@ class IcrEKF:
         P = self._P
         Z, rate_pred, H = self._model(x)
         y = z - np.concatenate([np.arctan2(Z.imag, Z.real), rate_pred])
+        if offset is not None:
+            y = y - offset
         y[:N] = kin.wrap_axis(y[:N])  # angle innovations: axes are lines (MATH.md §9)
         ok = np.isfinite(y)
         if active is not None:
@@ -513,16 +649,8 @@ class IcrEKF:
         if m == 0:
             self.nis = math.nan
             return x.copy()
-        HtW = H.T * w  # (4, 2N)
-        P_post = _solve(self._eye4 + P @ (HtW @ H), P)  # (P⁻¹ + HᵀWH)⁻¹
-        K = P_post @ HtW  # = P Hᵀ S⁻¹
-        dx = K @ y
-        IKH = self._eye4 - K @ H
-        P_new = IKH @ P @ IKH.T + (K * self.r) @ K.T  # Joseph form
-        self._P = 0.5 * (P_new + P_new.T)
-        self._x = x + dx
-        # S⁻¹ y = R⁻¹ (y - H K y), so the NIS needs no 2N×2N solve.
-        self.nis = float(y @ (w * (y - H @ dx)))
+        self._x, self._P, nis = kalman_update(x, P, y, H, w)
+        self.nis = float(nis)
         self._history.append((self.nis, m))
         return self._x.copy()
 
@@ -619,28 +747,32 @@ class IcrEKF:
 
 
 class FaultDetector:
-    """Finds a wheel whose angle persistently disagrees with the estimated ICR.
+    """Finds a wheel whose angle persistently disagrees with the ICR prediction,
+    and a deactivated one that agrees with it again.
 
-    Each period the residual ``r_i = wrap(z_i - s_i(q̂))`` of every active wheel
-    with a measurement enters a sliding window. A wheel is flagged when the sum of
-    ``(r_i / sigma)²`` over its window exceeds the chi-square quantile
-    ``1 - false_alarm`` for the number of samples in it, with
-    ``sigma² = angle_noise² + floor²`` (the floor absorbs model mismatch when the
-    sensors are exact). Only the worst wheel is flagged per period, and every
-    window is then cleared, because one faulty wheel also drags the estimate and
-    so the other wheels' residuals.
+    Each period the angle innovation ``r_i = wrap(z_i - s_i(q̂⁻))`` of every wheel
+    with a measurement, taken against the *prior* (the prediction, which has not
+    seen ``z``), and its variance ``S_ii = (H P⁻ Hᵀ)_ii + R_i`` enter a sliding
+    window. Under a consistent filter ``r_i² / S_ii`` are independent chi-square(1)
+    draws, so a wheel whose window sum exceeds the chi-square quantile
+    ``1 - false_alarm`` for its number of samples is flagged with exactly that
+    false-alarm probability per window. Only the worst wheel is flagged per period,
+    and every window is then cleared, because one faulty wheel also drags the
+    estimate and so the other wheels' residuals.
+
+    A deactivated wheel keeps its own window; it *agrees* again when its last
+    ``window`` samples are all present and their sum is below the ``1 - rejoin``
+    quantile (a healthy wheel passes with probability ``1 - rejoin`` per window).
 
     Parameters
     ----------
     n_wheels : int
-    angle_noise : float
-        1-sigma angle noise, rad.
     window : int
         Periods in the window.
-    floor : float
-        rad.
     false_alarm : float
         Per-window false-alarm probability of a healthy wheel.
+    rejoin : float
+        Per-window probability that a healthy deactivated wheel is not yet let back.
     min_active : int
         Never deactivate below this many wheels.
     """
@@ -648,83 +780,74 @@ class FaultDetector:
     def __init__(
         self,
         n_wheels: int,
-        angle_noise: float,
         window: int = 10,
-        floor: float = 0.004,
         false_alarm: float = 1e-9,
+        rejoin: float = 0.01,
         min_active: int = 3,
     ) -> None:
-        self.sigma2 = angle_noise**2 + floor**2
+        if window < 2:
+            raise ValueError("window must be >= 2")
         self.window = window
         self.false_alarm = false_alarm
         self.min_active = min_active
-        # The window, one row per period in ring order, on Python floats (a few
-        # wheels): normalized squared residuals with 0 where a sample is missing, and
-        # which samples are present. Sums run over the rows in order, as numpy's
-        # nansum over axis 0 of the (window, N) buffer does.
-        self._values = [[0.0] * n_wheels for _ in range(window)]
-        self._present = [[False] * n_wheels for _ in range(window)]
         self.k = 0
         self.reason = ""
-        self._quantiles = {m: chi2_quantile(1.0 - false_alarm, m) for m in range(1, window + 1)}
+        # Normalized squared innovations, NaN where no sample: (window, N) ring buffers.
+        self._flag = np.full((window, n_wheels), np.nan)
+        self._back = np.full((window, n_wheels), np.nan)
         # Gate by sample count; no sample gives an infinite gate.
-        self._limit = [math.inf] + [self._quantiles[m] for m in range(1, window + 1)]
-        self._limit_min = min(self._limit[max(window // 2, 1) :])
+        self._limit = np.array(
+            [math.inf] + [chi2_quantile(1.0 - false_alarm, m) for m in range(1, window + 1)]
+        )
+        self._agree = chi2_quantile(1.0 - rejoin, window)
 
     @property
     def buffer(self) -> np.ndarray:
-        """The window, (window, N): ``(r / sigma)²`` per period and wheel, NaN if missing."""
-        return np.where(np.array(self._present), np.array(self._values), np.nan)
+        """The detection window, (window, N): ``r² / S`` per period and wheel, NaN if missing."""
+        return self._flag.copy()
 
-    def update(self, residual: np.ndarray, active: np.ndarray) -> int | None:
-        """Add one period's residuals (rad, NaN where missing); return a wheel or None."""
-        sigma2 = self.sigma2
-        active = np.asarray(active, dtype=bool).tolist()
-        values, present = [], []
-        folded = kin.wrap_axis(residual).tolist()  # NaN stays NaN
-        for r, a in zip(folded, active, strict=True):
-            if math.isfinite(r):
-                values.append(r * r / sigma2 if a else 0.0)
-                present.append(a)
-            else:
-                values.append(0.0)
-                present.append(False)
+    def update(self, residual: np.ndarray, variance: np.ndarray, active: np.ndarray) -> int | None:
+        """Add one period's prior angle innovations; return a wheel to deactivate or None.
+
+        Parameters
+        ----------
+        residual : (N,) ndarray
+            Angle innovations against the prediction, rad; NaN where missing.
+        variance : (N,) ndarray
+            Their variances ``S_ii``, rad².
+        active : (N,) ndarray of bool
+        """
+        active = np.asarray(active, dtype=bool)
+        value = kin.wrap_axis(np.asarray(residual, dtype=float)) ** 2 / variance
         row = self.k % self.window
-        self._values[row] = values
-        self._present[row] = present
+        self._flag[row] = np.where(active, value, np.nan)
+        self._back[row] = np.where(active, np.nan, value)
         self.k += 1
-        if self.k < self.window or sum(active) <= self.min_active:
+        if self.k < self.window or np.count_nonzero(active) <= self.min_active:
             return None
-        stats = [_sum_rows(column) for column in zip(*self._values, strict=True)]
-        # No wheel can pass a gate below the smallest one (window // 2 samples).
-        if max(stats) <= self._limit_min:
-            return None
-        counts = [sum(column) for column in zip(*self._present, strict=True)]
-        half = self.window // 2
-        exceed = [
-            s / self._limit[c] if a and c >= half else 0.0
-            for s, c, a in zip(stats, counts, active, strict=True)
-        ]
-        worst = max(range(len(exceed)), key=exceed.__getitem__)  # the first largest
+        counts = np.count_nonzero(np.isfinite(self._flag), axis=0)
+        stats = np.nansum(self._flag, axis=0)
+        exceed = np.where(active & (counts >= self.window // 2), stats / self._limit[counts], 0.0)
+        worst = int(np.argmax(exceed))  # the first largest
         if exceed[worst] <= 1.0:
             return None
-        rms = math.degrees(math.sqrt(stats[worst] * self.sigma2 / counts[worst]))
+        rms = math.degrees(math.sqrt(float(np.nanmean(self._flag[:, worst] * variance[worst]))))
+        sigma = math.degrees(math.sqrt(variance[worst]))
         self.reason = (
-            f"angle disagrees with the estimated ICR: rms residual {rms:.2f}° over "
-            f"{int(counts[worst])} periods (gate {math.degrees(math.sqrt(self.sigma2)):.2f}° "
-            "per sample)"
+            f"angle disagrees with the estimated ICR: rms innovation {rms:.2f}° over "
+            f"{int(counts[worst])} periods (1-sigma {sigma:.2f}°, false-alarm probability "
+            f"{self.false_alarm:g} per window)"
         )
-        N = len(stats)
-        self._values = [[0.0] * N for _ in range(self.window)]
-        self._present = [[False] * N for _ in range(self.window)]
+        self._flag[:] = np.nan
         self.k = 0
         return worst
 
+    def agreeing(self) -> np.ndarray:
+        """Deactivated wheels whose last ``window`` samples agree with the prediction, (N,) bool."""
+        full = np.all(np.isfinite(self._back), axis=0)
+        return full & (np.where(full, np.sum(self._back, axis=0), math.inf) <= self._agree)
 
-def _sum_rows(column) -> float:
-    """``column[0] + column[1] + ...`` in that order (numpy's sum over axis 0)."""
-    it = iter(column)
-    total = next(it)
-    for v in it:
-        total = total + v
-    return total
+    def rejoined(self, wheel: int) -> None:
+        """Clear a wheel's windows after it is reactivated."""
+        self._back[:, wheel] = np.nan
+        self._flag[:, wheel] = np.nan

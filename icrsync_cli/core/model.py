@@ -130,8 +130,8 @@ class Fault:
     """A simulated fault of one wheel.
 
     ``kind`` is ``blocked`` (steering stops from ``t`` on), ``slow`` (reaches only
-    ``rate_scale`` of any commanded speed from ``t`` on) or ``dropout`` (no
-    measurement in ``[t, until)``). Times in s.
+    ``rate_scale`` of any commanded speed from ``t`` on, until ``until`` when given)
+    or ``dropout`` (no measurement in ``[t, until)``). Times in s.
     """
 
     wheel: str

@@ -38,7 +38,16 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import ramp_command
-from .controllers import ChartState, Command, Measurement, Target, loop_estimators
+from .controllers import (
+    ChartState,
+    Command,
+    Measurement,
+    Target,
+    catch_up_command,
+    hold_command,
+    loop_estimators,
+    project_to_polygon,
+)
 from .estimation import DriveObserver
 from .model import Rover, SteeringLimits
 
@@ -648,12 +657,14 @@ class TOOptions:
     min_speed_ratio : float
         Smallest ``min |q'| / max |q'|`` of an accepted path (no cusps).
     estimator : bool
-        Track the ICR with the EKF of paper §III (``tracking.IcrTracker``) and feed
-        its estimate back through the drift replans.
+        Track the ICR with the EKF of paper §III (``tracking.IcrTracker``) and close
+        the loop through it: every period the commanded ICR is the plan's, moved by
+        the estimated deviation from the plan decayed with ``K_v`` (and the drift
+        replans start from it). ``False``: the plan alone, each drive closing its
+        loop on its own measured angle.
     fault_detection : bool
-        Deactivate a wheel whose angle persistently disagrees with the estimate.
-    process_accel_std : float
-        The EKF's white-acceleration process noise, chart units per s^2.
+        Deactivate a wheel whose angle persistently disagrees with the prediction,
+        and let it back when it agrees again (needs the estimator).
     """
 
     rate_margin: float = 0.05
@@ -670,7 +681,6 @@ class TOOptions:
     min_speed_ratio: float = 0.1
     estimator: bool = True
     fault_detection: bool = True
-    process_accel_std: float = 0.002
 
     def __post_init__(self) -> None:
         for name in ("rate_margin", "accel_margin"):
@@ -1357,6 +1367,53 @@ def plan_transition(
     )
 
 
+def offset_step(
+    offset: tuple[np.ndarray, np.ndarray],
+    deviation: np.ndarray,
+    J: np.ndarray,
+    limits: SteeringLimits,
+    options: TOOptions,
+    rover: Rover,
+    T: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One period of ``to``'s loop through the estimate: the offset of the commanded ICR.
+
+    The offset ``o`` (chart units, with its rate ``ȯ``) is steered by the nested
+    P-controller of eq. 8 toward ``(1 - K_v T) d``, ``d`` being the estimated
+    deviation of the ICR from where the last command sent it: the command waits
+    where the wheels lag (all wheels wait for a slow one) and returns to the plan as
+    they catch up. Its acceleration is projected onto what half of the plan's margins
+    leave to each wheel (``|J ö| <= accel_margin A_max / 2``, ``|J ȯ| <=
+    rate_margin Omega_max / 2``), so plan plus offset stays within the limits.
+
+    Parameters
+    ----------
+    offset : tuple of (2,) ndarray
+        ``(o, ȯ)`` of the previous period.
+    deviation : (2,) ndarray
+        Estimate minus the last commanded chart point, chart units.
+    J : (N, 2) ndarray
+        Jacobian of the wheels in use at the planned point.
+
+    Returns
+    -------
+    tuple of (2,) ndarray
+        The new ``(o, ȯ)``.
+    """
+    o, v = offset
+    gains = rover.controller
+    target = (1.0 - gains.kv * T) * np.asarray(deviation, dtype=float)
+    a_des = gains.ka * (gains.kv * (target - o) - v)
+    A = 0.5 * options.accel_margin * limits.max_accel
+    Om = 0.5 * options.rate_margin * limits.max_rate
+    Jv = J @ v
+    G = np.concatenate([J, -J, T * J, -T * J])
+    h = np.concatenate([np.full(len(J), A), np.full(len(J), A), Om - Jv, Om + Jv])
+    a, _ = project_to_polygon(a_des, G, h)
+    v_next = v + T * a
+    return o + 0.5 * T * (v + v_next), v_next
+
+
 # ---------------------------------------------------------------------------
 # The controller
 # ---------------------------------------------------------------------------
@@ -1423,6 +1480,7 @@ class TimeOptimalController:
         self._pending = False
         self._since_drift = math.inf
         self.route = kin.ROUTE_NEAREST
+        self._offset = (np.zeros(2), np.zeros(2))
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -1449,14 +1507,16 @@ class TimeOptimalController:
             self.rover,
             self.chart,
             initial_angles,
+            q,
             self.options.estimator,
-            self.options.process_accel_std,
             self.options.fault_detection,
         )
         if self.tracker is not None:
             self.active = self.tracker.active
         self.plan = _hold_plan(self.chart, q)
         self._clock = 0.0
+        self._offset = (np.zeros(2), np.zeros(2))
+        self._commanded = q
         self.plans = []
         self.set_target(target)
 
@@ -1468,22 +1528,14 @@ class TimeOptimalController:
     def step(self, measurement: Measurement) -> Command:
         """Replan if needed, then command the planned angles one period ahead."""
         angle_now = self.observer.update(measurement.angle)
-        x_est = cov = None
-        detections: tuple[tuple[int, str], ...] = ()
+        track = None
         if self.tracker is not None:
-            x_est, cov, detections = self.tracker.update(
-                measurement.angle, measurement.rate, self.state.q
-            )
-            if x_est is not None:
-                qdot = x_est[2:].copy()
-                # Rounding in the filter leaves ~1e-17 velocities at rest; a replan
-                # from such a "moving" state would plan a needless braking leg.
-                J = kin.jacobian(self.positions, x_est[:2], self.chart)
-                if float(np.max(np.abs(J @ qdot))) < REST_RATE:
-                    qdot[:] = 0.0
-                self.estimate = ChartState(self.chart, x_est[:2].copy(), qdot)
-            if detections:
-                # The wheel set changed: replan from the estimate without the wheel.
+            track = self.tracker.update(measurement.angle, measurement.rate, self.state.q)
+            if track is None:
+                return self._hold(self.tracker.status)
+            self.estimate = self._rest_snapped(track.x)
+            if track.detections or track.reactivations:
+                # The wheel set changed: replan from the estimate with the wheels in use.
                 self._pending = True
         estimate, self.estimate = self.estimate, None
         self._since_drift += self.T
@@ -1497,29 +1549,55 @@ class TimeOptimalController:
             if self._since_drift >= self.options.drift_interval:
                 self._since_drift = 0.0
                 self._replan(estimate)
+        # How far the wheels are from where they were sent (the last command).
+        deviation = None if track is None else estimate.q - self._commanded
         self._clock += self.T
         q, qdot = self.plan.state_at(self._clock)
         plan = ChartState(self.chart, q, qdot)
+        if deviation is not None:
+            # The loop through the estimate: the commanded ICR is the plan's plus an
+            # offset that follows the estimated deviation from the plan.
+            J = kin.jacobian(self.positions[self.active], q, self.chart)
+            if np.isfinite(J).all():
+                self._offset = offset_step(
+                    self._offset, deviation, J, self.limits, self.options, self.rover, self.T
+                )
+            q, qdot = q + self._offset[0], qdot + self._offset[1]
+        self._commanded = q
         planned = kin.planned_angles(self.positions, q, self.chart, angle_now, self.limits)
         rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
-        rate = np.where(self.active, rate, 0.0)
-        self.observer.predict(rate)
+        all_active = bool(self.active.all())
+        if not all_active:
+            # A deactivated wheel keeps following the plan, so that one which recovers
+            # can agree with the estimate again (a blocked one cannot).
+            rate = np.where(self.active, rate, catch_up_command(planned - angle_now, self.limits))
+        self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
         # Every period spent on a plan that breaks a limit is flagged (MATH.md §4:
         # never exceed silently); a finished plan rests on its target.
         infeasible = not self.plan.feasible and self._clock <= self.plan.total_time + self.T
-        if self.tracker is not None:
-            self.tracker.predict(np.concatenate([q, qdot]))
+        if track is None:
+            return Command(
+                rate=rate,
+                angle=planned,
+                icr=plan.n,
+                plan=plan,
+                infeasible=infeasible,
+                route=self.route,
+            )
+        obs = self.observer
+        self.tracker.predict(q, qdot, obs.angle, obs.profile_rate, obs.error_variance)
         return Command(
             rate=rate,
             angle=np.where(self.active, planned, np.nan),
-            icr=estimate.n if estimate is not None else plan.n,
+            icr=estimate.n,
             plan=plan,
             infeasible=infeasible,
             active=self.active.copy(),
             estimate=estimate,
-            estimate_cov=None if cov is None else cov.copy(),
-            detections=detections,
+            estimate_cov=track.P,
+            detections=track.detections,
+            reactivations=track.reactivations,
             route=self.route,
         )
 
@@ -1528,6 +1606,28 @@ class TimeOptimalController:
         self.limits = limits
         self.observer.limits = limits
         self._pending = True
+
+    def _rest_snapped(self, x: np.ndarray) -> ChartState:
+        """The estimate as a chart state, its velocity zeroed when the wheels rest."""
+        qdot = x[2:].copy()
+        # Rounding in the filter leaves ~1e-17 velocities at rest; a replan from such
+        # a "moving" state would plan a needless braking leg.
+        J = kin.jacobian(self.positions, x[:2], self.chart)
+        if float(np.max(np.abs(J @ qdot))) < REST_RATE:
+            qdot[:] = 0.0
+        return ChartState(self.chart, x[:2].copy(), qdot)
+
+    def _hold(self, status: str) -> Command:
+        """Bring the drives to rest within ``A_max`` while the tracker cannot start."""
+        rate = hold_command(self.observer, self.limits, self.T)
+        self.observer.predict(rate)
+        return Command(
+            rate=rate,
+            angle=np.full(rate.shape, np.nan),
+            icr=self.state.n,
+            active=self.active.copy(),
+            status=status,
+        )
 
     # -- internals ---------------------------------------------------------
     def _drifted(self, estimate: ChartState) -> bool:

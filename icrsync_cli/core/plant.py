@@ -293,9 +293,9 @@ def fault_effects(schedule: FaultSchedule, t: float) -> tuple[np.ndarray, np.nda
 
     With no fault active the schedule's read-only all-healthy arrays come back.
     """
-    started = schedule.start <= t
+    started = (schedule.start <= t) & (t < schedule.until)  # a slow fault may end
     mech = started & (schedule.kind != 2)
-    drop = started & (schedule.kind == 2) & (t < schedule.until)
+    drop = started & (schedule.kind == 2)
     if not (mech.any() or drop.any()):
         return schedule.healthy_mobility, schedule.all_sensed
     mobility = np.ones_like(schedule.healthy_mobility)

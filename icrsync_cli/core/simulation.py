@@ -108,6 +108,10 @@ class StepRecord:
     route : str
         The run-time frontier guard's choice at the last new target
         (``Command.route``).
+    reactivations : tuple of (int, str)
+        Wheels the controller let back this period, with the reason.
+    status : str
+        Why the controller held its wheels this period; empty when it steered.
     """
 
     t: float
@@ -135,6 +139,8 @@ class StepRecord:
     estimate_cov: np.ndarray | None = None
     detections: tuple[tuple[int, str], ...] = ()
     route: str = "nearest"
+    reactivations: tuple[tuple[int, str], ...] = ()
+    status: str = ""
 
 
 @dataclass
@@ -178,6 +184,7 @@ class _Run:
     totals: Totals = field(default_factory=Totals)
     arrivals: tuple[Arrival, ...] = ()
     deactivations: tuple[dict, ...] = ()
+    reactivations: tuple[dict, ...] = ()
     next_event: int = 0
     completed: int = 0
 
@@ -295,6 +302,7 @@ def _period(
         arrivals = (*arrivals[:-1], last)
     names = ctx.rover.wheel_names
     lost = tuple({"wheel": names[wheel], "t": t} for wheel, _ in command.detections)
+    back = tuple({"wheel": names[wheel], "t": t} for wheel, _ in command.reactivations)
     run = replace(
         run,
         plant=plant,
@@ -304,6 +312,7 @@ def _period(
         totals=totals,
         arrivals=arrivals,
         deactivations=run.deactivations + lost,
+        reactivations=run.reactivations + back,
         completed=run.completed + 1,
     )
     record = _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated, fired)
@@ -322,7 +331,7 @@ def _dispatch(
         target = event_target(ev.icr, ev.speed, ev.t)
         controller.set_target(target)
         goal = kin.steering_angles_from_n(ctx.positions, target.n)
-        wheels = _event_bounds(ctx, run.plant, goal)
+        wheels = _event_bounds(ctx, run.plant, goal, t)
         bound = float(wheels[run.active].max()) if run.active.any() else 0.0
         arrivals = (*arrivals, Arrival(ev.t, goal, bound, ev.icr, wheel_bounds=wheels))
         i += 1
@@ -331,7 +340,7 @@ def _dispatch(
     return replace(run, target=target, arrivals=arrivals, next_event=i), tuple(range(first, i))
 
 
-def _event_bounds(ctx: _Context, plant: PlantState, goal: np.ndarray) -> np.ndarray:
+def _event_bounds(ctx: _Context, plant: PlantState, goal: np.ndarray, t: float) -> np.ndarray:
     """Each wheel's least time into its arrival set from the true state (core/bounds).
 
     From the motor side of each unit under its TRUE limits. A backlash widens the
@@ -343,7 +352,8 @@ def _event_bounds(ctx: _Context, plant: PlantState, goal: np.ndarray) -> np.ndar
     index = {name: i for i, name in enumerate(ctx.rover.wheel_names)}
     free = model.backlash > 0.0
     for fault in ctx.rover.faults:
-        if fault.kind in (FAULT_BLOCKED, FAULT_SLOW):
+        ended = fault.until is not None and t >= fault.until  # a slow unit that recovered
+        if fault.kind in (FAULT_BLOCKED, FAULT_SLOW) and not ended:
             free = free.copy()
             free[index[fault.wheel]] = True
     return arrival_bounds(
@@ -405,6 +415,8 @@ def _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated
         estimate_cov=command.estimate_cov,
         detections=command.detections,
         route=command.route,
+        reactivations=command.reactivations,
+        status=command.status,
     )
 
 
@@ -420,6 +432,7 @@ def _summary(ctx: _Context, run: _Run, name: str) -> dict:
         duration_s=run.completed * ctx.T,
         final_error_deg=math.degrees(final_error),
         deactivations=list(run.deactivations),
+        reactivations=list(run.reactivations),
         arrivals=arrivals_summary(list(run.arrivals)),
     )
 

@@ -916,7 +916,9 @@ def _faults(value: Any, src: str, wheels: tuple[Wheel, ...]) -> tuple[Fault, ...
                 raise ConfigError(
                     src, f"{prefix}.{opt}", f"required for a {needed_kind!r} fault; add {opt}"
                 )
-            if f.kind != needed_kind and given:
+            # A slow unit may recover (until: optional); a blocked one never does.
+            optional = opt == "until" and f.kind == FAULT_SLOW
+            if f.kind != needed_kind and given and not optional:
                 raise ConfigError(
                     src,
                     f"{prefix}.{opt}",

@@ -138,10 +138,11 @@ def _schema(name: str, description: str, properties: dict[str, Any]) -> tuple[st
     }
 
 
-def _optional(key: str, *args: Any) -> tuple[str, dict]:
-    """``_schema(*args)`` with ``key`` not required (logs written before it lack it)."""
+def _optional(key: str | tuple[str, ...], *args: Any) -> tuple[str, dict]:
+    """``_schema(*args)`` with ``key`` (or keys) not required (older logs lack them)."""
+    keys = (key,) if isinstance(key, str) else key
     name, schema = _schema(*args)
-    schema["required"] = [k for k in schema["required"] if k != key]
+    schema["required"] = [k for k in schema["required"] if k not in keys]
     return name, schema
 
 
@@ -298,7 +299,7 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
         },
     ),
     "/controller/status": _optional(
-        "route",
+        ("route", "held", "reason"),
         "icrsync.ControllerStatus",
         "Controller status flags; further free-form fields may follow.",
         {
@@ -317,6 +318,14 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
                     "run-time frontier guard at the last new target: the nearest way, "
                     "the other way round (the nearest crosses a frontier), or hold"
                 ),
+            },
+            "held": {
+                "type": "boolean",
+                "description": "true when the controller held its wheels (no unit)",
+            },
+            "reason": {
+                "type": "string",
+                "description": "why the controller held its wheels; empty when it steered",
             },
         },
     ),

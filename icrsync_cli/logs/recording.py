@@ -270,10 +270,14 @@ class MessageRecorder:
         active = ",".join([_JSON_BOOL[a] for a in rec.active.tolist()])
         raw("/wheels/active", t, f'{jt},"active":[{active}]}}'.encode())
         saturated, infeasible = _JSON_BOOL[bool(rec.saturated)], _JSON_BOOL[bool(rec.infeasible)]
+        held = _JSON_BOOL[bool(rec.status)]
         raw(
             "/controller/status",
             t,
-            f'{jt},"saturated":{saturated},"infeasible":{infeasible},"route":"{rec.route}"}}'.encode(),
+            (
+                f'{jt},"saturated":{saturated},"infeasible":{infeasible},"route":"{rec.route}",'
+                f'"held":{held},"reason":{json.dumps(rec.status)}}}'
+            ).encode(),
         )
         angle, rate = _jfloats(rec.actual_angle.tolist()), _jfloats(rec.actual_rate.tolist())
         raw("/steering/actual", te, f'{jte},"angle":{angle},"rate":{rate}}}'.encode())
@@ -301,6 +305,8 @@ class MessageRecorder:
             )
         for wheel, reason in rec.detections:
             w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
+        for wheel, _ in rec.reactivations:
+            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": "reactivated"})
         n = _jfloats(kin.canonical_n(rec.fit_n).tolist())
         raw("/sync", te, f'{jte},"n":{n},"rmse":{_jnum(rec.rmse)}}}'.encode())
         lateral, longitudinal = _jfloats(rec.lateral.tolist()), _jfloats(rec.longitudinal.tolist())
@@ -350,6 +356,8 @@ class MessageRecorder:
                 "saturated": rec.saturated,
                 "infeasible": rec.infeasible,
                 "route": rec.route,
+                "held": bool(rec.status),
+                "reason": rec.status,
             },
         )
         w(
@@ -386,6 +394,8 @@ class MessageRecorder:
             )
         for wheel, reason in rec.detections:
             w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
+        for wheel, _ in rec.reactivations:
+            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": "reactivated"})
         w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse})
         w(
             "/contact/forces",

@@ -1,0 +1,155 @@
+"""Tracking in the loop: the EKF's consistency (NEES, NIS) over seeds, and sweeps of
+``sm`` and ``to`` with and without the estimator, as means with 95% intervals.
+
+Both sections are slow. ``tracking_sweeps`` keeps each sweep's rows in
+``runs/results/sweeps/`` (the CSV ``icrsync sweep`` writes for the same plan) and
+reuses a file that is there; delete the folder to run them again.
+``ICRSYNC_MC_SEEDS`` sets the seeds of the consistency Monte Carlo (default 100).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+
+import numpy as np
+
+from . import ROOT, section
+from .common import NOISE, SEQUENCES, TABLE_I, md_table, mean_ci95
+
+SWEEP_FILES = ("ackermann", "point_turn", "transitions_point_turn", "transitions_ackermann")
+SWEEP_RUNS = 40
+SWEEP_DIR = ROOT / "runs" / "results" / "sweeps"
+NOISE_SCALES = (1, 2)
+
+
+def _rover(name: str, scale: float):
+    from icrsync_cli.core.model import SensorNoise
+    from icrsync_cli.inputs.config import load_sequence
+
+    sequence, rover, _ = load_sequence(SEQUENCES / f"{name}.yaml")
+    noise = SensorNoise(scale * NOISE.angle_noise, scale * NOISE.rate_noise)
+    return sequence, dataclasses.replace(rover, sensors=noise)
+
+
+@section("tracking_consistency")
+def consistency(ctx) -> str:
+    from icrsync_cli.core.consistency import monte_carlo, run_consistency
+
+    seeds = range(int(os.environ.get("ICRSYNC_MC_SEEDS", "100")))
+    rows = []
+    for name in TABLE_I:
+        sequence, rover = _rover(name, 1)
+        runs = [run_consistency(rover, sequence, "sm", np.random.default_rng(s)) for s in seeds]
+        mc = monte_carlo(runs)
+        nis, pos, full, gate = mc["nis"], mc["nees_position"], mc["nees"], mc["gate"]
+        rows.append(
+            [
+                name,
+                str(mc["runs"]),
+                f"{nis['pooled']:.4f} [{nis['pooled_band'][0]:.4f}, {nis['pooled_band'][1]:.4f}]",
+                f"{nis['inside']:.0%}",
+                f"{pos['mean']:.2f} [{pos['band'][0]:.2f}, {pos['band'][1]:.2f}]",
+                f"{pos['inside']:.0%}",
+                f"{full['mean']:.2f} [{full['band'][0]:.2f}, {full['band'][1]:.2f}]",
+                f"{gate['alpha_0.01']:.4f} / {gate['alpha_0.001']:.5f} ({gate['windows']})",
+            ]
+        )
+    head = [
+        "sequence",
+        "seeds",
+        "NIS / dof, pooled [95% band]",
+        "runs inside their NIS band",
+        "position NEES (2 dof) [95% band]",
+        "periods inside",
+        "NEES (4 dof) [95% band]",
+        "gate exceedances at α = 0.01 / 0.001 (windows)",
+    ]
+    return (
+        f"`sm` in the loop, noise {NOISE.angle_noise} rad / {NOISE.rate_noise} rad/s, "
+        f"seeds 0–{seeds.stop - 1}, every period after the first "
+        "(`icrsync_cli.core.consistency`).\n\n" + md_table(head, rows)
+    )
+
+
+def _sweep_rows(name: str, controller: str, scale: int, estimator: bool) -> list[dict]:
+    tag = f"{name}_{controller}_{'est' if estimator else 'noest'}_n{scale}"
+    path = SWEEP_DIR / f"{tag}.csv"
+    if not path.exists():
+        from icrsync_cli.sweep import SweepPlan, execute_sweep, write_rows
+
+        sequence, rover = _rover(name, scale)
+        options = {} if estimator else {"estimator": False}
+        plan = SweepPlan(sequence, rover, [controller], SWEEP_RUNS, [], 0, options=options)
+        SWEEP_DIR.mkdir(parents=True, exist_ok=True)
+        write_rows(execute_sweep(plan, 1), path)
+    with path.open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _values(rows: list[dict], key: str) -> list[float]:
+    return [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+
+
+def _ci(values: list[float]) -> str:
+    mean, half = mean_ci95(values)
+    return f"{mean:.5f}° ± {half:.5f}°"
+
+
+def available(name: str, controller: str, scale: int, estimator: bool) -> bool:
+    tag = f"{name}_{controller}_{'est' if estimator else 'noest'}_n{scale}"
+    return (SWEEP_DIR / f"{tag}.csv").exists()
+
+
+@section("tracking_sweeps")
+def sweeps(ctx) -> str:
+    rows = []
+    for scale in NOISE_SCALES:
+        for name in SWEEP_FILES:
+            for controller in ("sm", "to"):
+                if os.environ.get("ICRSYNC_SWEEPS_CACHED") and not available(
+                    name, controller, scale, True
+                ):
+                    continue
+                est = _sweep_rows(name, controller, scale, True)
+                rmse = _values(est, "rmse_mean_deg")
+                final = _values(est, "final_error_deg")
+                deact = sum(1 for v in _values(est, "deactivations_count") if v > 0)
+                if os.environ.get("ICRSYNC_SWEEPS_CACHED") and not available(
+                    name, controller, scale, False
+                ):
+                    plain = "–"
+                else:
+                    plain_rows = _sweep_rows(name, controller, scale, False)
+                    plain = _ci(_values(plain_rows, "rmse_mean_deg"))
+                rows.append(
+                    [
+                        f"{scale}×",
+                        name,
+                        controller,
+                        str(len(est)),
+                        _ci(rmse),
+                        plain,
+                        str(deact),
+                        f"{max(rmse):.4f}°",
+                        f"{max(final):.3f}°",
+                    ]
+                )
+    head = [
+        "noise",
+        "sequence",
+        "controller",
+        "runs",
+        "RMSE mean, EKF (mean ± 95% CI)",
+        "RMSE mean, `--no-estimator`",
+        "runs with a deactivation",
+        "largest run RMSE mean",
+        "largest final error",
+    ]
+    return (
+        f"`icrsync sweep SEQUENCE --runs {SWEEP_RUNS}` (seed 0) per controller, with and "
+        f"without `--no-estimator`; noise 1× is {NOISE.angle_noise} rad / "
+        f"{NOISE.rate_noise} rad/s (1 σ). RMSE of the *true* angles, degrees.\n\n"
+        + md_table(head, rows)
+    )
