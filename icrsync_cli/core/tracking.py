@@ -42,6 +42,9 @@ DIVERGENCE_THRESHOLD = 1.0 - 1e-9
 #: (linearization of the fit; otherwise the prior would have rank 2).
 EXECUTION_ACCEL_STD = 1e-5
 
+#: Angle model error the fault gate allows for besides ``S_ii``, rad (see ``update``).
+GATE_FLOOR = 0.004
+
 #: Fewest measured wheels from which the filter starts (the ICR is a point: two
 #: steering axes fix it).
 MIN_START_WHEELS = 2
@@ -241,7 +244,10 @@ class IcrTracker:
             return (), ()
         detections: tuple[tuple[int, str], ...] = ()
         reactivations: tuple[tuple[int, str], ...] = ()
-        wheel = self.detector.update(residual, variance, self.active)
+        # The gate also allows for what the model leaves out on a real plant (limits
+        # below the declared ones until the controller has learned them, lag):
+        # GATE_FLOOR rad in quadrature, which matters only with near-exact sensors.
+        wheel = self.detector.update(residual, variance + GATE_FLOOR**2, self.active)
         if wheel is not None:
             self.active[wheel] = False
             detections = ((wheel, self.detector.reason),)
