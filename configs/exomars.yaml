@@ -7,12 +7,14 @@
 #   steering.max_rate        Omega_max, rad/s
 #   steering.max_accel       A_max, rad/s^2
 #   steering.min/max_angle   mechanical steering range, rad (+-pi/2)
+#   drive.max_speed          drive (rolling) speed limit of every wheel, m/s
+#   drive.max_accel          drive acceleration limit of every wheel, m/s^2
 #
 # Table II gives width 1.2 m and length 1.36 m; taken as wheel track and wheelbase
 # they put the wheels at x in {+0.68, 0, -0.68} and y = +-0.6 (MATH.md §12).
 # Wheel names: (F)ront/(C)enter/(R)ear - (L)eft/(R)ight.
 #
-# The controller, sensors and contact blocks are optional; the values below are the
+# The controller, sensors, contact and drive blocks are optional; the values below are the
 # defaults (5 Hz controller as in the paper, T = 0.2 s).
 
 name: exomars-breadboard
@@ -45,6 +47,10 @@ contact:
   lateral_stiffness: 10000.0      # N*s/m, model default (see ContactParams)
   longitudinal_stiffness: 10000.0 # N*s/m
   rolling_resistance: 50.0        # N per rolling wheel, ~0.1 of the load on sand
+
+drive:
+  max_speed: 0.05         # m/s per wheel; assumed (Table I's fastest wheel is ~0.045 m/s)
+  max_accel: 0.01         # m/s^2 per wheel: Table I's 0.02 m/s drive stops in 2 s
 
 # Optional simulated faults, for example:
 # faults:

@@ -224,7 +224,7 @@ CONTROLLER_HELP = (
 )
 #: Kept in step with ``controllers.CONTROLLERS`` by a test; importing the
 #: controllers here would load numpy before `--help`.
-CONTROLLER_NAMES = ["sm", "nm", "to"]
+CONTROLLER_NAMES = ["sm", "nm", "to", "ss"]
 
 
 @main.command()
@@ -449,6 +449,7 @@ def compare(
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
     from .files import write_text
     from .inputs.config import load_sequence, load_suite
+    from .report.optimum_table import load_table, sequence_optimum
     from .report.reporting import comparison_cells, comparison_table, transition_table
 
     sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
@@ -503,11 +504,13 @@ def compare(
             if s == seed:
                 logs.setdefault(seq.name, []).append(out)
             bar.update(1)
-    cells = comparison_cells(results)
+    table = load_table()
+    optimum = {seq.name: sequence_optimum(table, rover, seq) for _, seq, rover, _ in loaded}
+    cells = comparison_cells(results, optimum)
     click.echo(comparison_table(cells))
     if per_transition:
         click.echo("")
-        click.echo(transition_table(results))
+        click.echo(transition_table(results, optimum))
     with _user_errors(ctx):
         write_text(
             out_dir / "summary.json",

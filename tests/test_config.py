@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 from icrsync_cli.core.model import (
     ContactParams,
     ControllerGains,
+    DriveLimits,
     Event,
     Fault,
     SensorNoise,
@@ -67,6 +68,7 @@ def base_rover() -> dict[str, Any]:
         "controller": {"rate_hz": 5, "kv": 0.5, "ka": 3.0, "repulsion": 0.5},
         "sensors": {"angle_noise": 0.0, "rate_noise": 0.0},
         "contact": {"lateral_stiffness": 2000.0},
+        "drive": {"max_speed": 0.05, "max_accel": 0.01},
         "faults": [{"wheel": "CL", "kind": "blocked", "t": 45.0}],
     }
 
@@ -382,6 +384,19 @@ CASES = [
         "contact.lateral_stiffness",
         "must be > 0",
     ),
+    Case("zero-drive-accel", "rover", setv("drive.max_accel", 0), "drive.max_accel", "must be > 0"),
+    Case(
+        "negative-drive-speed",
+        "rover",
+        setv("drive", {"max_speed": -0.05}),
+        "drive.max_speed",
+        "must be > 0",
+    ),
+    Case("drive-not-number", "rover", setv("drive.max_speed", "fast"), "drive.max_speed", "number"),
+    Case(
+        "drive-unknown-key", "rover", setv("drive.max_jerk", 1.0), "drive.max_jerk", "unknown key"
+    ),
+    Case("drive-not-mapping", "rover", setv("drive", [0.05]), "drive", "mapping"),
     Case(
         "angle-out-of-range", "rover", setv("steering.max_angle", 2.0), "steering.max_angle", "pi/2"
     ),
@@ -772,9 +787,12 @@ def test_point_turn_sequence_matches_table_i() -> None:
 def test_defaults_applied() -> None:
     """Absent optional keys take the dataclass defaults."""
     d = base_rover()
-    for k in ("controller", "sensors", "contact", "faults"):
+    for k in ("controller", "sensors", "contact", "drive", "faults"):
         del d[k]
     r = rover_from_dict(d, "<test>")
+    assert r.drive == DriveLimits()
+    # The defaults ramp the breadboard's 0.02 m/s drive (Table I) to rest in 2 s.
+    assert 0.02 / r.drive.max_accel == pytest.approx(2.0)
     assert r.controller == ControllerGains()
     assert r.sensors == SensorNoise()
     assert r.contact == ContactParams()
@@ -838,11 +856,13 @@ def test_ackermann_icr_at_infinity_forms() -> None:
 # ---------------------------------------------------------------------------------------
 # Fuzz: arbitrary parsed YAML only ever raises ConfigError
 
-ROVER_KEYS = ["name", "wheels", "steering", "controller", "sensors", "contact", "faults"]
+ROVER_KEYS = [
+    "name", "wheels", "steering", "controller", "sensors", "contact", "drive", "faults",
+]  # fmt: skip
 INNER_KEYS = [
     "name", "x", "y", "max_rate", "max_accel", "min_angle", "max_angle", "rate_hz", "kv",
     "ka", "repulsion", "angle_noise", "rate_noise", "lateral_stiffness", "wheel", "kind",
-    "t", "until", "rate_scale", "icr", "speed",
+    "t", "until", "rate_scale", "icr", "speed", "max_speed",
 ]  # fmt: skip
 SEQ_KEYS = ["name", "mode", "rover", "duration", "events"]
 

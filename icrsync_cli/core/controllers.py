@@ -113,6 +113,10 @@ class Command:
     status : str
         Why the controller holds its wheels (e.g. too few wheels measured for its
         estimator to start); empty when it steers.
+    speed : float or None
+        The drive speed the controller asks for, in the event's unit (m/s of the
+        rover centre in Ackermann mode, rad/s about the ICR in point turn); None
+        drives at the event's speed.
     """
 
     rate: np.ndarray
@@ -127,6 +131,7 @@ class Command:
     route: str = kin.ROUTE_NEAREST
     reactivations: tuple[tuple[int, str], ...] = ()
     status: str = ""
+    speed: float | None = None
 
 
 class Controller(Protocol):
@@ -918,11 +923,12 @@ def closed_loop_poles(kv: float, ka: float, T: float) -> dict:
     }
 
 
-CONTROLLERS = ("sm", "nm", "to")
+CONTROLLERS = ("sm", "nm", "to", "ss")
 
 
 def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller:
-    """Build a controller by its short name: ``sm``, ``nm`` or ``to`` (time-optimal).
+    """Build a controller by its short name: ``sm``, ``nm``, ``to`` (time-optimal) or
+    ``ss`` (stop-and-steer).
 
     The controller is built from ``rover.nominal``: the declared limits, without the
     simulated plant and faults, which it may learn of only through measurements.
@@ -938,6 +944,10 @@ def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller
 
             inner = TimeOptimalController(rover, mode, TOOptions(**options))
         return Coping(inner, rover.steering, rover.controller.T)
+    if name == "ss":
+        from .stop_steer import SSOptions, StopSteerController
+
+        return StopSteerController(rover, mode, SSOptions(**options))
     if name == "nm":
         if options:
             raise ValueError(f"controller 'nm' takes no options, got {sorted(options)}")

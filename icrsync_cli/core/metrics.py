@@ -13,7 +13,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import infeasible_for
-from .model import SteeringLimits
+from .model import DriveLimits, SteeringLimits
 
 #: A transition has arrived when every active wheel is this close to its goal ...
 ARRIVAL_ANGLE = math.radians(0.5)
@@ -100,6 +100,12 @@ class Totals:
     estimate_sum: float = 0.0
     estimate_max: float = 0.0
     estimate_count: int = 0
+    commanded_distance: float = 0.0
+    covered_distance: float = 0.0
+    rolling_steps: int = 0
+    rolling_rmse_sum: float = 0.0
+    drive_speed_peak: float = 0.0
+    drive_accel_peak: float = 0.0
 
 
 def add_period(
@@ -129,6 +135,57 @@ def add_period(
     )
 
 
+def add_drive(
+    totals: Totals,
+    *,
+    commanded_speed: float,
+    twist: np.ndarray,
+    drive: np.ndarray,
+    previous_drive: np.ndarray,
+    rmse: float,
+    T: float,
+) -> Totals:
+    """``totals`` with one more period of driving.
+
+    Parameters
+    ----------
+    commanded_speed : float
+        Speed of the rover centre the event commands (:func:`commanded_centre_speed`),
+        m/s.
+    twist : (3,) ndarray
+        Body twist over the period ``(v_x, v_y, omega_z)``, m/s, m/s, rad/s.
+    drive, previous_drive : (N,) ndarray
+        Drive speed of every wheel this period and the last, m/s.
+    rmse : float
+        This period's steering RMSE, rad; it counts toward the rolling RMSE when some
+        wheel rolls.
+    T : float
+        Period, s.
+    """
+    rolling = bool(np.any(drive != 0.0))
+    return replace(
+        totals,
+        commanded_distance=totals.commanded_distance + abs(commanded_speed) * T,
+        covered_distance=totals.covered_distance + math.hypot(twist[0], twist[1]) * T,
+        rolling_steps=totals.rolling_steps + int(rolling),
+        rolling_rmse_sum=totals.rolling_rmse_sum + (rmse if rolling else 0.0),
+        drive_speed_peak=max(totals.drive_speed_peak, float(np.max(np.abs(drive)))),
+        drive_accel_peak=max(
+            totals.drive_accel_peak, float(np.max(np.abs(drive - previous_drive))) / T
+        ),
+    )
+
+
+def commanded_centre_speed(k: float, n: np.ndarray) -> float:
+    """Speed of the rover centre about the ICR ``n`` at scale ``k`` (MATH.md §8), m/s.
+
+    The body twist is ``k (n_y, -n_x, n_z)``, so the centre moves at
+    ``|k| |(n_x, n_y)|``: the event's speed in Ackermann mode, the yaw rate times the
+    ICR's distance from the centre in point turn.
+    """
+    return abs(k) * math.hypot(float(n[0]), float(n[1]))
+
+
 def add_estimate(totals: Totals, distance: float) -> Totals:
     """``totals`` with one more ICR-estimate error, rad on the unit sphere."""
     return replace(
@@ -139,8 +196,9 @@ def add_estimate(totals: Totals, distance: float) -> Totals:
     )
 
 
-def summary(totals: Totals, limits: SteeringLimits) -> dict:
-    """The run's metrics as plain data; ``limits.*`` are ratios to ``limits``."""
+def summary(totals: Totals, limits: SteeringLimits, drive: DriveLimits) -> dict:
+    """The run's metrics as plain data; ``limits.*`` and ``drive_limits.*`` are ratios
+    to ``limits`` and ``drive``."""
     mean = totals.rmse_sum / totals.steps if totals.steps else 0.0
     extra = {}
     if totals.estimate_count:
@@ -149,6 +207,7 @@ def summary(totals: Totals, limits: SteeringLimits) -> dict:
             "max": totals.estimate_max,
         }
     lateral = totals.lateral_sum / totals.lateral_count if totals.lateral_count else 0.0
+    rolling = totals.rolling_rmse_sum / totals.rolling_steps if totals.rolling_steps else 0.0
     return extra | {
         "steering_rmse_deg": {"mean": math.degrees(mean), "max": math.degrees(totals.rmse_max)},
         "limits": {
@@ -159,6 +218,15 @@ def summary(totals: Totals, limits: SteeringLimits) -> dict:
         "plan_infeasible": totals.infeasible,
         "lateral_force_n": {"mean": lateral},
         "drive_effort": totals.effort,
+        # The centre's commanded path length minus the one it covered (docs/results.md).
+        "distance_lost_m": totals.commanded_distance - totals.covered_distance,
+        "distance_commanded_m": totals.commanded_distance,
+        # Over the periods in which some wheel rolls: misalignment that can load them.
+        "steering_rmse_rolling_deg": math.degrees(rolling),
+        "drive_limits": {
+            "max_speed_ratio": totals.drive_speed_peak / drive.max_speed,
+            "max_accel_ratio": totals.drive_accel_peak / drive.max_accel,
+        },
     }
 
 

@@ -126,6 +126,26 @@ class ContactParams:
 
 
 @dataclass(frozen=True)
+class DriveLimits:
+    """Limits of every drive (rolling) motor, at the wheel's contact point.
+
+    The defaults ramp the ExoMars breadboard's 0.02 m/s drive (paper Table I) to rest
+    in 2 s; the top speed is an assumed figure with room above the fastest wheel of
+    the Table I manoeuvres (about 0.045 m/s).
+
+    Attributes
+    ----------
+    max_speed : float
+        Largest drive speed of a wheel, m/s, > 0.
+    max_accel : float
+        Largest drive acceleration of a wheel, m/s², > 0.
+    """
+
+    max_speed: float = 0.05
+    max_accel: float = 0.01
+
+
+@dataclass(frozen=True)
 class Fault:
     """A simulated fault of one wheel.
 
@@ -197,7 +217,8 @@ IDEAL_PLANT = Plant()
 
 @dataclass(frozen=True)
 class Rover:
-    """A validated rover: geometry, steering limits, controller, sensors, contact.
+    """A validated rover: geometry, steering and drive limits, controller, sensors,
+    contact.
 
     ``plant`` and ``faults`` are the simulated truth; a controller gets ``nominal``.
     """
@@ -208,6 +229,7 @@ class Rover:
     controller: ControllerGains = field(default_factory=ControllerGains)
     sensors: SensorNoise = field(default_factory=SensorNoise)
     contact: ContactParams = field(default_factory=ContactParams)
+    drive: DriveLimits = field(default_factory=DriveLimits)
     faults: tuple[Fault, ...] = ()
     plant: Plant = field(default_factory=Plant)
 

@@ -22,10 +22,12 @@ from .metrics import (
     ARRIVAL_RATE,
     Arrival,
     Totals,
+    add_drive,
     add_estimate,
     add_period,
     arrival_step,
     arrivals_summary,
+    commanded_centre_speed,
     commands_saturated,
     motion_peaks,
     summary,
@@ -187,6 +189,7 @@ class _Run:
     reactivations: tuple[dict, ...] = ()
     next_event: int = 0
     completed: int = 0
+    drive: np.ndarray | None = None
 
 
 def simulate(
@@ -286,6 +289,17 @@ def _period(
         effort=contact.effort,
         T=T,
     )
+    totals = add_drive(
+        totals,
+        commanded_speed=commanded_centre_speed(
+            _safe_scale(run.target.n, run.target.speed, ctx.sequence.mode), run.target.n
+        ),
+        twist=contact.twist,
+        drive=drive,
+        previous_drive=np.zeros_like(drive) if run.drive is None else run.drive,
+        rmse=rmse,
+        T=T,
+    )
     if command.estimate is not None:
         totals = add_estimate(totals, kin.sphere_distance(command.estimate.n, fit_n))
     arrivals = run.arrivals
@@ -314,6 +328,7 @@ def _period(
         deactivations=run.deactivations + lost,
         reactivations=run.reactivations + back,
         completed=run.completed + 1,
+        drive=drive,
     )
     record = _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated, fired)
     return run, record
@@ -376,11 +391,13 @@ def _control(
     """The controller's steering command and the drive speeds synchronized to its ICR.
 
     The drive speeds follow the measured angles (MATH.md §8); a wheel without a
-    measurement takes the angle of the command's ICR.
+    measurement takes the angle of the command's ICR. The speed is the event's unless
+    the controller asks for its own (``Command.speed``, stop-and-steer).
     """
     command = controller.step(measurement)
     icr = command.icr
-    k_scale = _safe_scale(icr, target.speed, ctx.sequence.mode)
+    speed = target.speed if command.speed is None else command.speed
+    k_scale = _safe_scale(icr, speed, ctx.sequence.mode)
     steer = measurement.angle
     if not np.isfinite(steer).all():
         steer = np.where(np.isfinite(steer), steer, kin.steering_angles_from_n(ctx.positions, icr))
@@ -424,7 +441,7 @@ def _summary(ctx: _Context, run: _Run, name: str) -> dict:
     """The run's summary: metrics, final error, deactivations, arrivals."""
     final_target = kin.steering_angles_from_n(ctx.positions, run.target.n)
     final_error = float(np.max(np.abs(kin.wrap_axis(run.plant.angle - final_target))[run.active]))
-    return summary(run.totals, ctx.limits) | dict(
+    return summary(run.totals, ctx.limits, ctx.rover.drive) | dict(
         controller=name,
         sequence=ctx.sequence.name,
         mode=ctx.sequence.mode,

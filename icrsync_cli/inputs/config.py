@@ -40,6 +40,7 @@ from icrsync_cli.core.model import (
     MODES,
     ContactParams,
     ControllerGains,
+    DriveLimits,
     Event,
     Fault,
     Plant,
@@ -107,6 +108,9 @@ MAX_TIME = 1e5
 MAX_EVENTS = 10_000
 """Most events in a sequence (the paper's have eleven); bounds parsing to seconds."""
 MAX_SPEED = 100.0
+MAX_DRIVE_SPEED = 100.0
+"""Largest drive speed limit, m/s, and acceleration limit, m/s^2, of a rover file."""
+MAX_DRIVE_ACCEL = 1000.0
 MAX_ICR_COORD = 1e6
 """Largest finite ICR coordinate, m; farther ICRs are written with ``.inf``."""
 MAX_PERIODS = 2_000_000
@@ -145,6 +149,7 @@ _EXOMARS: dict[str, Any] = {
         "longitudinal_stiffness": 10000.0,
         "rolling_resistance": 50.0,
     },
+    "drive": {"max_speed": 0.05, "max_accel": 0.01},
 }
 
 
@@ -688,6 +693,8 @@ def rover_from_dict(data: Any, source: str) -> Rover:
         kwargs["sensors"] = _sensors(d["sensors"], src)
     if "contact" in d:
         kwargs["contact"] = _contact(d["contact"], src)
+    if "drive" in d:
+        kwargs["drive"] = _drive(d["drive"], src)
     if "faults" in d:
         kwargs["faults"] = _faults(d["faults"], src, wheels)
     if "plant" in d:
@@ -874,6 +881,18 @@ def _plant(value: Any, src: str, n_wheels: int) -> Plant:
         "quantization": _per_wheel(n_wheels, src, lo=0.0, hi=MAX_PLAY, unit="rad"),
     }
     return _build_block(Plant, value, src, "plant", validators)
+
+
+def _drive(value: Any, src: str) -> DriveLimits:
+    validators: dict[str, Validator] = {
+        "max_speed": lambda v, k: _number(
+            v, src, k, lo=0.0, lo_open=True, hi=MAX_DRIVE_SPEED, unit="m/s"
+        ),
+        "max_accel": lambda v, k: _number(
+            v, src, k, lo=0.0, lo_open=True, hi=MAX_DRIVE_ACCEL, unit="m/s^2"
+        ),
+    }
+    return _build_block(DriveLimits, value, src, "drive", validators)
 
 
 def _faults(value: Any, src: str, wheels: tuple[Wheel, ...]) -> tuple[Fault, ...]:

@@ -62,6 +62,7 @@ def rover_to_dict(rover: Rover) -> dict:
         "controller": dataclasses.asdict(rover.controller),
         "sensors": dataclasses.asdict(rover.sensors),
         "contact": dataclasses.asdict(rover.contact),
+        "drive": dataclasses.asdict(rover.drive),
     }
     if rover.faults:
         d["faults"] = [

@@ -22,6 +22,24 @@ def arrival_ratios(summary: dict) -> list[float]:
     ]
 
 
+def optimum_ratios(summary: dict, optimum: list[float | None] | None) -> list[float]:
+    """``arrival_s / T*`` of every event with a known optimum that started at rest.
+
+    ``optimum`` holds ``T*`` at 0.5° arrival per event (``optimum_table``); ``T*`` is a
+    rest-to-rest figure, so an event counts only when the previous one had arrived.
+    """
+    if not optimum:
+        return []
+    arrivals = summary["arrivals"]
+    out = []
+    for i, a in enumerate(arrivals):
+        t_star = optimum[i] if i < len(optimum) else None
+        rested = i > 0 and arrivals[i - 1]["arrival_s"] is not None
+        if t_star and rested and a["arrival_s"] is not None:
+            out.append(a["arrival_s"] / t_star)
+    return out
+
+
 def unreached(summary: dict) -> int:
     """Timed events not reached before the next one."""
     return sum(
@@ -104,7 +122,9 @@ def _mean_spread(values: list[float]) -> tuple[float, float]:
     return mean, spread
 
 
-def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
+def comparison_cells(
+    results: dict[tuple[str, str], list[dict]], optimum: dict[str, list] | None = None
+) -> list[dict]:
     """Aggregate per (sequence, controller) over repeats, with relative figures.
 
     Parameters
@@ -112,6 +132,8 @@ def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
     results : dict
         ``{(sequence name, controller): [summary, ...]}`` in display order; the first
         controller of each sequence is the reference for the lateral-force change.
+    optimum : dict, optional
+        ``{sequence name: [T* per event or None]}`` (``optimum_table``), s.
 
     Returns
     -------
@@ -125,6 +147,9 @@ def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
         lat = _mean_spread([s["lateral_force_n"]["mean"] for s in summaries])
         eff = _mean_spread([s["drive_effort"] for s in summaries])
         ratios = [r for s in summaries for r in arrival_ratios(s)]
+        best = (optimum or {}).get(seq)
+        t_star = [r for s in summaries for r in optimum_ratios(s, best)]
+        lost = _mean_spread([s["distance_lost_m"] for s in summaries])
         cells.append(
             {
                 "sequence": seq,
@@ -140,6 +165,14 @@ def comparison_cells(results: dict[tuple[str, str], list[dict]]) -> list[dict]:
                 "drive_effort": eff[0],
                 "drive_effort_spread": eff[1],
                 "arrival_ratio_mean": statistics.fmean(ratios) if ratios else None,
+                "t_star_ratio_mean": statistics.fmean(t_star) if t_star else None,
+                "t_star_ratio_max": max(t_star) if t_star else None,
+                "t_star_timed": len(t_star),
+                "distance_lost_m": lost[0],
+                "distance_lost_m_spread": lost[1],
+                "rmse_rolling_deg": statistics.fmean(
+                    [s["steering_rmse_rolling_deg"] for s in summaries]
+                ),
                 "transitions_timed": len(ratios),
                 "transitions_unreached": sum(unreached(s) for s in summaries),
                 "transitions_too_short": sum(too_short(s) for s in summaries),
@@ -170,6 +203,8 @@ def comparison_table(cells: list[dict]) -> str:
         "Δ vs 1st",
         "effort* %max",
         "arrival/bound",
+        "arrival/T*",
+        "dist. lost m",
         "clipped",
     )
 
@@ -197,6 +232,11 @@ def comparison_table(cells: list[dict]) -> str:
                 ("–" if ratio is None else f"{ratio:.2f}")
                 + f" ({c['transitions_timed']} timed, {c['transitions_unreached']} unreached, "
                 f"{c['transitions_too_short']} short, of {c['events']})",
+                "–"
+                if c["t_star_ratio_mean"] is None
+                else f"{c['t_star_ratio_mean']:.3f} (max {c['t_star_ratio_max']:.3f}, "
+                f"{c['t_star_timed']} timed)",
+                pm(c["distance_lost_m"], c["distance_lost_m_spread"], ".3f"),
                 str(c["commands_saturated"]),
             )
         )
@@ -205,15 +245,21 @@ def comparison_table(cells: list[dict]) -> str:
         rows,
         "* contact model output (MATH.md §10), not a hardware measurement; "
         "± is the standard deviation over repeats; arrival/bound over the timed events "
-        f"(short: bound < {MIN_TIMED_TRANSITION_S:g} s, not timed)",
+        f"(short: bound < {MIN_TIMED_TRANSITION_S:g} s, not timed); T*: the minimum-time "
+        "synchronized transition from rest (docs/optimum.md); dist. lost: the rover "
+        "centre's path at the commanded speed minus the path it covered",
     )
 
 
-def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
-    """Per transition and controller: arrival, lower bound, ratio, RMSE, clipped.
+def transition_table(
+    results: dict[tuple[str, str], list[dict]], optimum: dict[str, list] | None = None
+) -> str:
+    """Per transition and controller: arrival, lower bound, ratios, RMSE, clipped.
 
-    Uses the first repeat of each cell. A transition is an event whose lower bound
-    (README, "Arrival and its lower bound") is at least ``MIN_TIMED_TRANSITION_S``.
+    Uses the first repeat of each cell; ``optimum`` as in :func:`comparison_cells`
+    (the ratio to ``T*`` is shown where the transition started at rest). A transition
+    is an event whose lower bound (README, "Arrival and its lower bound") is at least
+    ``MIN_TIMED_TRANSITION_S``.
     """
     head = (
         "sequence",
@@ -223,6 +269,8 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
         "arrival s",
         "bound s",
         "ratio",
+        "T* s",
+        "arrival/T*",
         "RMSE mean°",
         "clipped",
     )
@@ -231,6 +279,7 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
     for seq in sequences:
         cells = [(ctrl, summaries[0]) for (s, ctrl), summaries in results.items() if s == seq]
         first = cells[0][1]["arrivals"]
+        best = (optimum or {}).get(seq) or []
         for i, ref in enumerate(first):
             if ref["lower_bound_s"] < MIN_TIMED_TRANSITION_S:
                 continue
@@ -239,6 +288,9 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
                     continue
                 a = summary["arrivals"][i]
                 arrival = a["arrival_s"]
+                t_star = best[i] if i < len(best) else None
+                rested = i > 0 and summary["arrivals"][i - 1]["arrival_s"] is not None
+                shown = t_star is not None and rested and arrival is not None
                 rows.append(
                     (
                         seq,
@@ -248,6 +300,8 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
                         "–" if arrival is None else f"{arrival:.1f}",
                         f"{a['lower_bound_s']:.1f}",
                         "–" if arrival is None else f"{arrival / a['lower_bound_s']:.2f}",
+                        "–" if t_star is None else f"{t_star:.2f}",
+                        f"{arrival / t_star:.3f}" if shown else "–",
                         f"{a['rmse_mean_deg']:.4f}",
                         str(a["commands_saturated"]),
                     )
@@ -259,7 +313,9 @@ def transition_table(results: dict[tuple[str, str], list[dict]]) -> str:
         rows,
         "– : not reached before the next event (within 0.5° and slower than "
         "0.005 rad/s); bound: least time from the state at the event (README); events "
-        f"with a bound under {MIN_TIMED_TRANSITION_S:g} s are not listed",
+        f"with a bound under {MIN_TIMED_TRANSITION_S:g} s are not listed; T*: the "
+        "optimum at the same arrival criterion from rest (docs/optimum.md), compared "
+        "only after a rest",
     )
 
 

@@ -17,9 +17,11 @@ NOISE = SensorNoise(angle_noise=0.0087, rate_noise=0.005)
 
 
 def controllers() -> list[str]:
-    """Every registered controller whose dependencies import."""
+    """Every registered synchronizing or naive controller whose dependencies import."""
     names = []
     for name in CONTROLLERS:
+        if name == "ss":
+            continue  # stop-and-steer has its own section, "choice"
         if name == "to":
             try:
                 import icrsync_cli.core.optimal  # noqa: F401
