@@ -16,7 +16,8 @@ from . import __version__, stopping
 
 EXIT_BAD_INPUT = 2
 
-SHIPPED_SEQUENCES = ("sequences/point_turn.yaml", "sequences/ackermann.yaml")
+#: The examples ``compare`` runs by default (the two columns of the paper's Table I).
+SHIPPED_SEQUENCES = ("point_turn", "ackermann")
 
 
 @contextmanager
@@ -45,6 +46,17 @@ def _finite(ctx, param, value):
     if value is not None and not math.isfinite(value):
         raise click.BadParameter(f"must be a finite number, got {value}")
     return value
+
+
+def _input_file(ctx, param, value):
+    """Click callback: a path, or the name of a shipped example (``icrsync examples``)."""
+    if value is None:
+        return None
+    from .inputs.examples import resolve_input
+
+    if isinstance(value, tuple):
+        return tuple(resolve_input(v) for v in value)
+    return resolve_input(value)
 
 
 def _fail(message: str) -> None:
@@ -160,10 +172,11 @@ def main(ctx: click.Context, debug: bool) -> None:
     logs that `icrsync plot` and Foxglove can open.
 
     \b
-    Start with:
-      icrsync run sequences/point_turn.yaml
+    Start with (from any folder; `icrsync examples` lists the shipped inputs):
+      icrsync run point_turn
       icrsync compare sm nm
       icrsync plot runs/point_turn_sm.mcap
+      icrsync examples --copy my-inputs
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
@@ -215,7 +228,8 @@ _rover_option = click.option(
     "--rover",
     "rover_path",
     type=click.Path(path_type=Path),
-    help="Rover file; overrides the sequence's `rover:` key.",
+    callback=_input_file,
+    help="Rover file or example name; overrides the sequence's `rover:` key.",
 )
 
 CONTROLLER_HELP = (
@@ -228,7 +242,7 @@ CONTROLLER_NAMES = ["sm", "nm", "to", "ss"]
 
 
 @main.command()
-@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path), callback=_input_file)
 @_rover_option
 @click.option(
     "--controller",
@@ -386,10 +400,16 @@ ESTIMATOR_CONTROLLERS = ("sm", "to")
     "sequences",
     multiple=True,
     type=click.Path(dir_okay=False, path_type=Path),
-    help="Sequence file; repeat for several [default: both shipped Table I sequences].",
+    callback=_input_file,
+    help="Sequence file or example name; repeat for several "
+    "[default: point_turn and ackermann, the paper's Table I].",
 )
 @click.option(
-    "--rover", "rover_path", type=click.Path(path_type=Path), help="Rover file for every sequence."
+    "--rover",
+    "rover_path",
+    type=click.Path(path_type=Path),
+    callback=_input_file,
+    help="Rover file or example name for every sequence.",
 )
 @click.option(
     "--out-dir",
@@ -452,7 +472,7 @@ def compare(
     from .report.optimum_table import load_table, sequence_optimum
     from .report.reporting import comparison_cells, comparison_table, transition_table
 
-    sequences = sequences or tuple(_shipped(p) for p in SHIPPED_SEQUENCES)
+    sequences = sequences or _input_file(None, None, SHIPPED_SEQUENCES)
     loaded = []
     with _user_errors(ctx):
         expanded = []
@@ -551,12 +571,32 @@ def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool
     return outputs
 
 
-def _shipped(relative: str) -> Path:
-    """A shipped sequence: from the working directory, else from the source tree."""
-    here = Path(relative)
-    if here.exists():
-        return here
-    return Path(__file__).resolve().parent.parent / relative
+@main.command()
+@click.option(
+    "--copy",
+    "copy_to",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write every example into this folder, side by side, for editing.",
+)
+@click.pass_context
+def examples(ctx, copy_to):
+    """List the shipped example sequences and rovers, or copy them out.
+
+    A command that takes a sequence or rover file also takes an example's name
+    (`icrsync run point_turn`) when no such file exists.
+    """
+    from .inputs.examples import copy_examples
+    from .inputs.examples import examples as shipped
+
+    if copy_to is None:
+        for e in shipped():
+            click.echo(f"{e.name:<24} {e.kind:<10} {e.summary}")
+        return
+    with _user_errors(ctx):
+        written = copy_examples(copy_to)
+    for p in written:
+        click.echo(str(p))
 
 
 @main.command()
@@ -772,7 +812,7 @@ def _parse_varies(ctx, param, values):
 
 
 @main.command()
-@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("sequence", type=click.Path(dir_okay=False, path_type=Path), callback=_input_file)
 @_rover_option
 @click.option(
     "--controller",
