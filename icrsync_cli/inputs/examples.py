@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from ..files import write_text
+
 #: The example folders, as they are laid out relative to each other (a sequence's
 #: ``rover: ../configs/exomars.yaml`` resolves inside the copy too).
 KINDS = ("sequences", "configs")
@@ -122,7 +124,7 @@ def copy_examples(directory: Path) -> list[Path]:
         text = example.path.read_text(encoding="utf-8")
         if example.kind == "sequences":
             text = _FLAT_ROVER.sub(r"\1", text)
-        target.write_text(text, encoding="utf-8")
+        write_text(target, text)
     return [t for _, t in pairs]
 
 
