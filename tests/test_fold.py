@@ -78,8 +78,8 @@ def test_every_fold_is_wrap_axis():
     ekf.update(z)
     np.testing.assert_allclose(ekf.y[:6], 0.0, atol=1e-12)
     # Fault detector: residuals just past ±pi/2 are folded to just inside ∓pi/2.
-    det = FaultDetector(2, 0.0, window=2, floor=1.0)
-    det.update(np.array([HALF_PI + 1e-3, -HALF_PI - 1e-3]), np.ones(2, bool))
+    det = FaultDetector(2, window=2)
+    det.update(np.array([HALF_PI + 1e-3, -HALF_PI - 1e-3]), np.ones(2), np.ones(2, bool))
     np.testing.assert_allclose(det.buffer[0], [(-HALF_PI + 1e-3) ** 2, (HALF_PI - 1e-3) ** 2])
 
 
