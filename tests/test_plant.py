@@ -357,7 +357,10 @@ def test_no_plant_parameter_reaches_a_controller_or_filter(name):
     from icrsync_cli.core.model import Event, Sequence
     from icrsync_cli.core.simulation import simulate
 
-    rover = _six_wheeler(TELLTALE)
+    # Sensor noise: a limit identified from measurements is then never the true value to
+    # 1e-9 (noise-free, a saturated ramp measures A_true * T exactly), while a leaked
+    # plant number still is.
+    rover = replace(_six_wheeler(TELLTALE), sensors=SensorNoise(0.0087, 0.005))
     sequence = Sequence(
         "blind", "point_turn", (Event(1.0, (0.0, 0.0), 0.0), Event(2.0, (1.0, 0.0), 0.01)), 8.0
     )

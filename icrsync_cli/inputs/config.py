@@ -551,7 +551,13 @@ def _check_budget(text: str, src: str) -> None:
                     f"more than {MAX_YAML_NODES} YAML nodes (aliases counted as what they "
                     f"repeat); a sequence has at most {MAX_EVENTS} events",
                 )
-    except yaml.YAMLError:
+    except yaml.YAMLError as e:
+        # libyaml 0.2.5 (PyYAML >= 6.0.4 wheels) has its own flow-nesting limit, which its
+        # scanner's look-ahead reaches before our depth count does: same refusal, one message.
+        if "nesting depth" in str(e):
+            raise ConfigError(
+                src, "", f"YAML nested more than {MAX_YAML_DEPTH} levels deep"
+            ) from None
         return  # the loader reports it, with its position
 
 
