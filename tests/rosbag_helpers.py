@@ -77,7 +77,9 @@ def independent_fit(positions: np.ndarray, angles: np.ndarray, n0: np.ndarray):
 
     best = None
     for start in (n0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])):
-        sol = least_squares(residual, start, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        # MINPACK's Levenberg-Marquardt: the same minimum as the default trust region
+        # (to 1e-16 in RMSE), at a fraction of its Python overhead on 7 residuals.
+        sol = least_squares(residual, start, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
         r = folded(sol.x)
         if best is None or r @ r < best[1]:
             best = (sol.x, float(r @ r))

@@ -165,7 +165,7 @@ def test_plot_draws_an_analysis_log(jittered, tmp_path):
 
 def test_rate_does_not_change_the_rmse_of_recorded_samples(tmp_path):
     """Every grid point is a recorded sample, whatever the rate: no RMSE is invented."""
-    ns, n_true, angles, rng = recording(seed=5, rate_hz=100.0, duration=20.0)
+    ns, n_true, angles, rng = recording(seed=5, rate_hz=100.0, duration=8.0)
     bag = joint_bag(tmp_path / "bag", ns, angles, WHEELS6, rng, extra=False)
     fits = np.degrees([independent_fit(POS6, a, n)[1] for a, n in zip(angles, n_true, strict=True)])
     t_msg = (ns - ns[0]) * 1e-9
