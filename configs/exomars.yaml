@@ -11,7 +11,7 @@
 #   drive.max_accel          drive acceleration limit of every wheel, m/s^2
 #
 # Table II gives width 1.2 m and length 1.36 m; taken as wheel track and wheelbase
-# they put the wheels at x in {+0.68, 0, -0.68} and y = +-0.6 (MATH.md §12).
+# they put the wheels at x in {+0.68, 0, -0.68} and y = +-0.6 (docs/theory.md §12).
 # Wheel names: (F)ront/(C)enter/(R)ear - (L)eft/(R)ight.
 #
 # The controller, sensors, contact and drive blocks are optional; the values below are the

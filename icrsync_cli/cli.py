@@ -255,7 +255,7 @@ CONTROLLER_NAMES = ["sm", "nm", "to", "ss"]
     "--saturation",
     type=click.Choice(["polygon", "paper"]),
     default=None,
-    help="sm only: polygon (default, MATH.md §4) or the paper's scale-after rule.",
+    help="sm only: polygon (default, docs/theory.md §4) or the paper's scale-after rule.",
 )
 @click.option(
     "--out",
@@ -737,7 +737,7 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
 def poles(kv, ka, rate_hz):
     """Show the closed-loop poles of the nested P-controller for gains KV and KA.
 
-    The transfer function is the paper's eq. 8 (MATH.md §5)."""
+    The transfer function is the paper's eq. 8 (docs/theory.md §5)."""
     from .core.controllers import closed_loop_poles
     from .inputs.config import MAX_GAIN, MAX_RATE_HZ
 

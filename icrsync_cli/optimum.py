@@ -19,7 +19,7 @@ paths; the fastest solution that passes the check is the optimum ``T*``.
 
 This module needs the optional extra ``icrsync[optimum]`` (CasADi, which ships
 IPOPT); nothing else in icrsync imports it. :func:`symbolic_axis_terms` is the only
-symbolic copy of the angle map (MATH.md §1-2 as written in ``core/kinematics.py``),
+symbolic copy of the angle map (docs/theory.md §1-2 as written in ``core/kinematics.py``),
 and ``tests/test_optimum.py`` checks it, its Jacobian and its second-order term
 against the numpy kinematics.
 """
@@ -137,7 +137,7 @@ class Solution:
 
 
 def symbolic_axis_terms(positions: np.ndarray, q, chart: str):
-    """``U_i`` and ``W_i`` (MATH.md §1) as CasADi expressions of the chart point ``q``.
+    """``U_i`` and ``W_i`` (docs/theory.md §1) as CasADi expressions of the chart point ``q``.
 
     The only symbolic copy of the chart map of ``kinematics.chart_axis_terms``:
     ``n = (x, y, 1)`` (cartesian) or ``(cos θ sin φ, sin θ sin φ, cos φ)`` (unisphere),
@@ -524,7 +524,7 @@ def _within(check: DenseCheck, options: OptimumOptions) -> bool:
 
 
 def per_wheel_bound(positions: np.ndarray, limits: SteeringLimits, chart, q0, q1) -> float:
-    """The rest-to-rest per-wheel bound of the transition (MATH.md §11), s."""
+    """The rest-to-rest per-wheel bound of the transition (docs/theory.md §11), s."""
     s0 = kin.steering_angles(positions, q0, chart)
     s1 = kin.steering_angles(positions, q1, chart)
     return rest_to_rest_time(s1 - s0, limits)

@@ -1,4 +1,4 @@
-# Ackermann test sequence of the paper's Table I (MATH.md §12).
+# Ackermann test sequence of the paper's Table I (docs/theory.md §12).
 # Each event: t in s, target ICR [x, y] in m (body frame), speed of the rover centre
 # in m/s. [0.0, .inf] is the ICR at infinity straight ahead: all wheels straight.
 # Duration defaults to the last event time + 20 s.

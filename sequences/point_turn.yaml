@@ -1,4 +1,4 @@
-# Point-turn test sequence of the paper's Table I (MATH.md §12).
+# Point-turn test sequence of the paper's Table I (docs/theory.md §12).
 # Each event: t in s, target ICR [x, y] in m (body frame), rotational speed about
 # the ICR in rad/s. Point-turn ICRs lie inside the strip |y| < 0.6 m between the
 # wheel rows. Duration defaults to the last event time + 20 s.

@@ -1,4 +1,4 @@
-# Every Ackermann transition of the paper's Table I (MATH.md §12), in Table I order,
+# Every Ackermann transition of the paper's Table I (docs/theory.md §12), in Table I order,
 # each one started from rest: the events are 50 s apart instead of Table I's 10-20 s.
 # SM (slowest: 28 s), TO and NM all bring the wheels within 0.5° of each target well
 # before the next event (tests/test_optimal.py checks SM and TO). NM may never meet

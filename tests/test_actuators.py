@@ -1,4 +1,4 @@
-"""Ramped steering units (paper §II-D, Fig. 7) and eq. 9 (MATH.md §6, §11, §12)."""
+"""Ramped steering units (paper §II-D, Fig. 7) and eq. 9 (docs/theory.md §6, §11, §12)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from icrsync_cli.core.model import SteeringLimits
 #: Paper Table II: Omega_max 0.16 rad/s, A_max 0.0302 rad/s², range ±90°.
 LIMITS = SteeringLimits(max_rate=0.16, max_accel=0.0302, min_angle=-1.5707963, max_angle=1.5707963)
 OM, AM = LIMITS.max_rate, LIMITS.max_accel
-#: Paper §II / MATH.md §12: 5 Hz controller.
+#: Paper §II / docs/theory.md §12: 5 Hz controller.
 T = 0.2
 
 
@@ -48,7 +48,7 @@ COMMANDS = np.array([0.16, 0.0, -0.16, 0.16, -0.10, 0.08, 5.0, -3.0, 0.40, 0.02]
 
 @pytest.mark.parametrize("period", [0.2, 1.0, 5.0])
 def test_ramp_profile_matches_fine_integration(period):
-    """Paper Fig. 7 / MATH.md §6: the ramp is integrated exactly within a period.
+    """Paper Fig. 7 / docs/theory.md §6: the ramp is integrated exactly within a period.
 
     ``step_actuators`` clips commands beyond Omega_max before ramping, so the reference
     ramps toward the clipped command.
@@ -119,7 +119,7 @@ def test_step_actuators_mobility_blocked_and_slow():
 
 
 # ---------------------------------------------------------------------------
-# eq. 9, either sign (MATH.md §6)
+# eq. 9, either sign (docs/theory.md §6)
 # ---------------------------------------------------------------------------
 
 
@@ -132,7 +132,7 @@ def covered(delta_s, omega_n, period=T):
 
 
 def test_ramp_command_covers_delta_s_exactly():
-    """eq. 9, MATH.md §6: the command covers Δs exactly in one period, either sign."""
+    """eq. 9, docs/theory.md §6: the command covers Δs exactly in one period, either sign."""
     omega_n = np.array([0.0, 0.0, 0.05, 0.05, -0.05, -0.1, 0.1, 0.0, 0.12])
     excess = np.array([1e-4, -1e-4, 3e-4, -5e-4, 2e-4, -2e-4, 6e-4, 0.0, -6e-4])
     delta_s = omega_n * T + excess
@@ -152,7 +152,7 @@ def test_ramp_command_matches_paper_formula_for_positive_excess():
 
 
 def test_ramp_command_unreachable_ramps_for_the_whole_period():
-    """MATH.md §6: when Δs cannot be reached, ω_c = ω_n + sigma A_max T (then clipped)."""
+    """docs/theory.md §6: when Δs cannot be reached, ω_c = ω_n + sigma A_max T (then clipped)."""
     omega_n = np.array([0.0, 0.0, 0.1, 0.155])
     delta_s = np.array([0.01, -0.01, 0.1, 0.2])
     assert not np.any(act.ramp_reachable(delta_s, omega_n, LIMITS, T))
@@ -167,7 +167,7 @@ def test_ramp_command_unreachable_ramps_for_the_whole_period():
     period=st.floats(0.01, 1.0),
 )
 def test_ramp_command_within_limits_property(delta_s, omega_n, period):
-    """eq. 9 / MATH.md §6: |ω_c| <= Omega_max and |ω_c - ω_n| <= A_max T, any Δs."""
+    """eq. 9 / docs/theory.md §6: |ω_c| <= Omega_max and |ω_c - ω_n| <= A_max T, any Δs."""
     cmd = act.ramp_command(np.array([delta_s]), np.array([omega_n]), LIMITS, period)[0]
     assert abs(cmd) <= OM
     assert abs(cmd - omega_n) <= AM * period * (1 + 1e-12) + 1e-15
@@ -181,7 +181,7 @@ def test_ramp_command_within_limits_property(delta_s, omega_n, period):
     period=st.floats(0.01, 1.0),
 )
 def test_ramp_command_exact_when_reachable_property(fraction, omega_n, period):
-    """eq. 9 / MATH.md §6: reachable Δs is covered to 1e-12 in one period.
+    """eq. 9 / docs/theory.md §6: reachable Δs is covered to 1e-12 in one period.
 
     Speeds are kept at least A_max·T (<= A_max) below Omega_max, so no command clips.
     """
@@ -199,7 +199,7 @@ def test_ramp_command_exact_when_reachable_property(fraction, omega_n, period):
     period=st.floats(0.01, 1.0),
 )
 def test_ramp_command_exact_whenever_reachable_property(fraction, omega_n, period):
-    """eq. 9 / MATH.md §6: whenever ``ramp_reachable`` is true, Δs is covered exactly.
+    """eq. 9 / docs/theory.md §6: whenever ``ramp_reachable`` is true, Δs is covered exactly.
 
     Full speed range, so near ±Omega_max some Δs are not reachable. The slack
     ``1e-9 Omega_max T`` is the speed tolerance ``ramp_reachable`` documents.
@@ -216,7 +216,7 @@ def test_ramp_command_exact_whenever_reachable_property(fraction, omega_n, perio
 
 
 def test_ramp_reachable_respects_omega_max():
-    """eq. 9 / MATH.md §6 and paper Table II: "reachable" must hold under the speed clip.
+    """eq. 9 / docs/theory.md §6 and paper Table II: "reachable" must hold under the speed clip.
 
     At ω_n = Omega_max a Δs above Omega_max·T cannot be covered in one period, but its
     excess 5e-4 rad is below A_max T²/2 = 6.04e-4 rad.
@@ -239,12 +239,12 @@ def test_ramp_reachable_respects_omega_max():
 
 
 # ---------------------------------------------------------------------------
-# Lower bound of a transition (MATH.md §11, §12)
+# Lower bound of a transition (docs/theory.md §11, §12)
 # ---------------------------------------------------------------------------
 
 
 def test_rest_to_rest_time_hand_values():
-    """MATH.md §11-12: FL turning 1.42 rad needs 1.42/0.16 + 0.16/0.0302 ≈ 14.2 s."""
+    """docs/theory.md §11-12: FL turning 1.42 rad needs 1.42/0.16 + 0.16/0.0302 ≈ 14.2 s."""
     assert act.rest_to_rest_time(np.array([1.42]), LIMITS) == pytest.approx(
         1.42 / 0.16 + 0.16 / 0.0302, rel=1e-12
     )
@@ -283,7 +283,7 @@ def bang_bang_arrival(delta: float, period: float = 0.005) -> tuple[float, float
 
 @pytest.mark.parametrize("delta", [0.3, -0.5, 1.42, -1.0])
 def test_rest_to_rest_time_achieved_by_bang_bang(delta):
-    """MATH.md §11: the bound is tight — a bang-bang drive arrives within 1% of it."""
+    """docs/theory.md §11: the bound is tight — a bang-bang drive arrives within 1% of it."""
     bound = act.rest_to_rest_time(np.array([delta]), LIMITS)
     t, angle = bang_bang_arrival(delta)
     assert angle == pytest.approx(delta, abs=1e-3)
@@ -296,7 +296,7 @@ def test_rest_to_rest_time_achieved_by_bang_bang(delta):
 
 
 def test_command_infeasible():
-    """Paper Table II / MATH.md §4: too fast (> Omega_max) or too sharp (> A_max T)."""
+    """Paper Table II / docs/theory.md §4: too fast (> Omega_max) or too sharp (> A_max T)."""
     profile = np.array([0.0, 0.0, 0.1, 0.16, 0.0, -0.1, 0.1, 0.0])
     command = np.array(
         [

@@ -81,7 +81,7 @@ def test_closed_form_matches_a_time_optimal_lp(d, v_frac, om, acc, band, eps_fra
 
 @pytest.mark.parametrize("delta", [0.01, 0.3, 1.0, 3.0])
 def test_from_rest_into_a_point_is_the_rest_to_rest_time(delta):
-    """MATH.md §11 from rest, zero band: ``2 sqrt(d / A)`` or ``d / Ω + Ω / A``."""
+    """docs/theory.md §11 from rest, zero band: ``2 sqrt(d / A)`` or ``d / Ω + Ω / A``."""
     om, acc = 0.16, 0.0302
     want = 2 * math.sqrt(delta / acc) if delta <= om * om / acc else delta / om + om / acc
     assert float(time_into_band(delta, 0.0, om, acc, 0.0, 0.0)) == pytest.approx(want, rel=1e-12)

@@ -226,7 +226,7 @@ def test_to_takes_no_estimator_and_no_fault_detection(root, tmp_path):
 
 
 def test_poles_command_reports_real_stable_poles():
-    """Eq. 8 (MATH.md §5): the default gains give real poles inside the unit circle."""
+    """Eq. 8 (docs/theory.md §5): the default gains give real poles inside the unit circle."""
     result = CliRunner().invoke(main, ["poles", "1.0", "4.0"])
     assert result.exit_code == 0
     info = json.loads(result.output)

@@ -710,7 +710,7 @@ def test_error_format_and_pickle() -> None:
 def test_exomars_matches_table_ii() -> None:
     """configs/exomars.yaml is the breadboard of the paper's Table II.
 
-    Width 1.2 m and length 1.36 m as track and wheelbase (MATH.md §12), Omega_max
+    Width 1.2 m and length 1.36 m as track and wheelbase (docs/theory.md §12), Omega_max
     0.16 rad/s, A_max 0.0302 rad/s^2; controller at 5 Hz.
     """
     r = load_rover(EXOMARS)
@@ -844,7 +844,7 @@ def test_rover_override_and_builtin_default(tmp_path: Path) -> None:
 
 
 def test_ackermann_icr_at_infinity_forms() -> None:
-    """``[0, .inf]`` and ``[0, -.inf]`` are the same straight-ahead ICR (MATH.md §2)."""
+    """``[0, .inf]`` and ``[0, -.inf]`` are the same straight-ahead ICR (docs/theory.md §2)."""
     d = base_ackermann()
     d["events"].append({"t": 30, "icr": [0.0, -INF], "speed": 0.0})
     d["events"].insert(0, {"t": 0, "icr": [0.0, INF], "speed": 0.0})

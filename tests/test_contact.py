@@ -1,7 +1,7 @@
-"""Tests of the quasi-static slip contact MODEL and ICR drive speeds (MATH.md §8, §10).
+"""Tests of the quasi-static slip contact MODEL and ICR drive speeds (docs/theory.md §8, §10).
 
 Expected values are computed independently of ``icrsync_cli.core.contact`` wherever
-possible: steering angles from MATH.md §1, forces re-assembled from their
+possible: steering angles from docs/theory.md §1, forces re-assembled from their
 components, the twist from a weighted least-squares (minimum-dissipation) fit,
 closed forms for symmetric rovers and fine Euler integration for odometry.
 """
@@ -27,7 +27,7 @@ from icrsync_cli.core.contact import (
 )
 from icrsync_cli.core.model import ACKERMANN, POINT_TURN, ContactParams
 
-# ExoMars breadboard, MATH.md §12: FL, FR, CL, CR, RL, RR.
+# ExoMars breadboard, docs/theory.md §12: FL, FR, CL, CR, RL, RR.
 EXOMARS = np.array(
     [[0.68, 0.60], [0.68, -0.60], [0.0, 0.60], [0.0, -0.60], [-0.68, 0.60], [-0.68, -0.60]]
 )
@@ -35,7 +35,7 @@ DEFAULT = ContactParams()
 
 
 def icr_angles(positions: np.ndarray, n) -> np.ndarray:
-    """Steering angles that agree with ICR ``n`` (MATH.md §1), folded into (-pi/2, pi/2]."""
+    """Steering angles that agree with ICR ``n`` (docs/theory.md §1), folded into (-pi/2, pi/2]."""
     n = np.asarray(n, dtype=float)
     u = n[0] - positions[:, 0] * n[2]
     w = n[1] - positions[:, 1] * n[2]
@@ -45,7 +45,7 @@ def icr_angles(positions: np.ndarray, n) -> np.ndarray:
 
 
 def homogeneous(x: float, y: float) -> np.ndarray:
-    """ICR (x, y) as a unit 3-vector (MATH.md §1); ``inf`` as in the sequence files."""
+    """ICR (x, y) as a unit 3-vector (docs/theory.md §1); ``inf`` as in the sequence files."""
     if math.isinf(y):
         return np.array([0.0, 1.0, 0.0])
     if math.isinf(x):
@@ -66,7 +66,7 @@ def forces(res: ContactResult, s) -> np.ndarray:
 
 
 def balance_residual(positions, s, res: ContactResult, c_scale: float, u) -> tuple:
-    """(|ΣF|, |Σ w×F|) and a scale to compare them against (MATH.md §10)."""
+    """(|ΣF|, |Σ w×F|) and a scale to compare them against (docs/theory.md §10)."""
     f = forces(res, s)
     net = np.linalg.norm(f.sum(axis=0))
     moment = abs(float(np.sum(positions[:, 0] * f[:, 1] - positions[:, 1] * f[:, 0])))
@@ -113,7 +113,7 @@ POINT_TURN_ICRS = [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (1.0, 0.3), (-1.0, -0.3)
     + [(POINT_TURN, icr, sp) for icr in POINT_TURN_ICRS for sp in (0.01, -0.007)],
 )
 def test_zero_slip_when_wheels_agree_on_one_icr(mode, icr, speed):
-    """MATH.md §8 + §10: one common ICR and §8 drive speeds give zero slip and force,
+    """docs/theory.md §8 + §10: one common ICR and §8 drive speeds give zero slip and force,
     and the model recovers the commanded twist k (n_y, -n_x, n_z)."""
     n = homogeneous(*icr)
     s = icr_angles(EXOMARS, n)
@@ -133,7 +133,7 @@ def test_zero_slip_when_wheels_agree_on_one_icr(mode, icr, speed):
 
 @pytest.mark.parametrize("icr", ACKERMANN_ICRS)
 def test_ackermann_speed_is_centre_speed_and_forward(icr):
-    """MATH.md §8: in Ackermann mode |(v_x, v_y)| = |speed| and v_x has the sign of speed."""
+    """docs/theory.md §8: in Ackermann mode |(v_x, v_y)| = |speed| and v_x has the sign of speed."""
     n = homogeneous(*icr)
     for speed in (0.02, -0.02):
         v = twist_from_icr(n, icr_scale(n, speed, ACKERMANN))
@@ -142,7 +142,7 @@ def test_ackermann_speed_is_centre_speed_and_forward(icr):
 
 
 def test_ackermann_turn_direction():
-    """MATH.md §8: forward with the ICR on the left (0, +0.7) turns left (omega_z > 0),
+    """docs/theory.md §8: forward with the ICR on the left (0, +0.7) turns left (omega_z > 0),
     with the ICR on the right turns right."""
     for y, sign in ((0.7, 1.0), (-0.7, -1.0)):
         n = homogeneous(0.0, y)
@@ -152,7 +152,7 @@ def test_ackermann_turn_direction():
 
 
 def test_ackermann_straight_every_drive_speed_equals_speed():
-    """MATH.md §8: n = (0, 1, 0), speed 0.02 m/s, wheels straight: every u_i = 0.02."""
+    """docs/theory.md §8: n = (0, 1, 0), speed 0.02 m/s, wheels straight: every u_i = 0.02."""
     n = np.array([0.0, 1.0, 0.0])
     s = np.zeros(6)
     u = drive_speeds_from_icr(EXOMARS, s, n, icr_scale(n, 0.02, ACKERMANN))
@@ -160,7 +160,7 @@ def test_ackermann_straight_every_drive_speed_equals_speed():
 
 
 def test_ackermann_sideways_convention_is_left():
-    """MATH.md §8, documented choice: ICR at (inf, 0), positive speed moves left (+y),
+    """docs/theory.md §8, documented choice: ICR at (inf, 0), positive speed moves left (+y),
     for either sign of n and for chart round-off in n_y."""
     for n in ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [-1.0, 1.2e-16, 6e-17], [-1.0, -1.2e-16, 0.0]):
         v = twist_from_icr(n, icr_scale(n, 0.02, ACKERMANN))
@@ -172,7 +172,7 @@ def test_ackermann_sideways_convention_is_left():
     [(ACKERMANN, icr) for icr in ACKERMANN_ICRS] + [(POINT_TURN, icr) for icr in POINT_TURN_ICRS],
 )
 def test_scale_is_independent_of_sign_and_length_of_n(mode, icr):
-    """MATH.md §1/§8: n, -n and 3n are the same ICR and give the same drive speeds."""
+    """docs/theory.md §1/§8: n, -n and 3n are the same ICR and give the same drive speeds."""
     n = homogeneous(*icr)
     s = icr_angles(EXOMARS, n)
     ref = drive_speeds_from_icr(EXOMARS, s, n, icr_scale(n, 0.02, mode))
@@ -185,7 +185,7 @@ def test_scale_is_independent_of_sign_and_length_of_n(mode, icr):
 
 
 def test_point_turn_about_origin_drive_speeds():
-    """MATH.md §8: point turn about (0, 0) at 0.01 rad/s: |u_i| = 0.01 |w_i|, and the
+    """docs/theory.md §8: point turn about (0, 0) at 0.01 rad/s: |u_i| = 0.01 |w_i|, and the
     left wheels roll backwards, the right wheels forwards (counter-clockwise yaw)."""
     n = np.array([0.0, 0.0, 1.0])
     s = icr_angles(EXOMARS, n)
@@ -200,7 +200,7 @@ def test_point_turn_about_origin_drive_speeds():
 
 
 def test_point_turn_yaw_rate_about_offset_icr():
-    """MATH.md §8: point turn about (1, 0.3) at -0.01 rad/s has omega_z = -0.01 and the
+    """docs/theory.md §8: point turn about (1, 0.3) at -0.01 rad/s has omega_z = -0.01 and the
     ICR is the fixed point of the motion."""
     n = homogeneous(1.0, 0.3)
     v = twist_from_icr(n, icr_scale(n, -0.01, POINT_TURN))
@@ -209,7 +209,7 @@ def test_point_turn_yaw_rate_about_offset_icr():
 
 
 def test_drive_speed_projects_onto_actual_heading():
-    """MATH.md §8: u_i = c_i · (cos s_i, sin s_i), also for misaligned wheels."""
+    """docs/theory.md §8: u_i = c_i · (cos s_i, sin s_i), also for misaligned wheels."""
     n = homogeneous(0.0, 0.7)
     k = icr_scale(n, 0.02, ACKERMANN)
     s = np.array([0.3, -0.2, 0.0, 1.0, -1.2, 0.5])
@@ -219,7 +219,7 @@ def test_drive_speed_projects_onto_actual_heading():
 
 
 def test_icr_scale_errors_and_zero_speed():
-    """MATH.md §8: k is undefined for an Ackermann ICR at the centre and for a
+    """docs/theory.md §8: k is undefined for an Ackermann ICR at the centre and for a
     point-turn ICR at infinity; zero speed always gives k = 0."""
     with pytest.raises(ValueError):
         icr_scale([0.0, 0.0, 1.0], 0.02, ACKERMANN)
@@ -234,7 +234,7 @@ def test_icr_scale_errors_and_zero_speed():
 
 
 def test_wheel_contact_velocity_known_values():
-    """MATH.md §10: c_i = (v_x - omega_z wy_i, v_y + omega_z wx_i)."""
+    """docs/theory.md §10: c_i = (v_x - omega_z wy_i, v_y + omega_z wx_i)."""
     c = wheel_contact_velocity([[0.68, 0.6], [-0.68, -0.6]], [0.1, -0.2, 0.5])
     np.testing.assert_allclose(c, [[0.1 - 0.3, -0.2 + 0.34], [0.1 + 0.3, -0.2 - 0.34]])
 
@@ -243,7 +243,7 @@ def test_wheel_contact_velocity_known_values():
 
 
 def test_equilibrium_and_consistency_random():
-    """MATH.md §10: for random angles and speeds ΣF = 0 and Σ w×F = 0 (1e-9 relative),
+    """docs/theory.md §10: for random angles and speeds ΣF = 0 and Σ w×F = 0 (1e-9 relative),
     the slip is c_i(ξ) - u_i h_i, the forces are -C e, and ξ minimises dissipation."""
     rng = np.random.default_rng(12345)
     params = ContactParams(1800.0, 2600.0, 3.0)
@@ -270,7 +270,7 @@ def test_equilibrium_and_consistency_random():
 
 @pytest.mark.parametrize(("c_lat", "c_long"), [(2000.0, 2000.0), (1500.0, 2500.0)])
 def test_toe_in_pair_opposite_lateral_forces(c_lat, c_long):
-    """MATH.md §10: a 4-wheel rover, front wheels toed in (FL -δ, FR +δ), all driving
+    """docs/theory.md §10: a 4-wheel rover, front wheels toed in (FL -δ, FR +δ), all driving
     forward at u: by symmetry v_y = omega_z = 0, the front pair carries opposite
     lateral forces that squeeze the wheels towards each other, and
     v_x = C_long u (1 + cos δ) / (C_long (1 + cos² δ) + C_lat sin² δ)."""
@@ -296,7 +296,7 @@ def test_toe_in_pair_opposite_lateral_forces(c_lat, c_long):
 
 
 def test_skid_steer_degenerate_lateral_free():
-    """MATH.md §10, singular case: C_lat = 0 and all wheels straight leave v_y
+    """docs/theory.md §10, singular case: C_lat = 0 and all wheels straight leave v_y
     undetermined; the minimum-norm solution has v_y = 0, and the rest is the
     skid-steer answer v_x = (a + b)/2, omega_z = (b - a)/track."""
     s = np.zeros(6)
@@ -312,7 +312,7 @@ def test_skid_steer_degenerate_lateral_free():
 
 
 def test_coincident_wheels_degenerate_rotation_free():
-    """MATH.md §10, singular case: three wheels at one point p cannot fix omega_z. The
+    """docs/theory.md §10, singular case: three wheels at one point p cannot fix omega_z. The
     contact velocity c = (Σ K_i)⁻¹ Σ K_i u_i h_i is still determined, the balance holds
     exactly, and the returned twist is the minimum-norm one in (v_x, v_y, L omega_z),
     L = |p| the RMS wheel radius: orthogonal to the free direction (p_y, -p_x, L)."""
@@ -338,7 +338,7 @@ def test_coincident_wheels_degenerate_rotation_free():
 
 
 def test_zero_stiffness_gives_zero_twist_and_force():
-    """MATH.md §10, fully degenerate: no stiffness, A = 0; the min-norm twist is 0."""
+    """docs/theory.md §10, fully degenerate: no stiffness, A = 0; the min-norm twist is 0."""
     res = solve_contact(EXOMARS, np.zeros(6), np.full(6, 0.02), ContactParams(0.0, 0.0, 0.0))
     np.testing.assert_array_equal(res.twist, 0.0)
     np.testing.assert_array_equal(res.lateral, 0.0)
@@ -391,7 +391,7 @@ def tolerances(u, params: ContactParams) -> tuple[float, float]:
 @settings(max_examples=200, deadline=None)
 @given(rovers())
 def test_property_equilibrium(rover):
-    """MATH.md §10: ΣF = 0 and Σ w×F = 0 to 1e-9 relative for any non-degenerate rover."""
+    """docs/theory.md §10: ΣF = 0 and Σ w×F = 0 to 1e-9 relative for any non-degenerate rover."""
     pos, s, u, params = rover
     res = solve_contact(pos, s, u, params)
     c = max(params.lateral_stiffness, params.longitudinal_stiffness)
@@ -403,7 +403,7 @@ def test_property_equilibrium(rover):
 @settings(max_examples=200, deadline=None)
 @given(rovers(), st.data())
 def test_property_heading_flip(rover, data):
-    """MATH.md §10: turning a wheel's heading by pi and negating its drive speed is the
+    """docs/theory.md §10: turning a wheel's heading by pi and negating its drive speed is the
     same physical wheel: same twist, slip and effort; its signed force components
     flip sign because h_i and h⊥_i do."""
     pos, s, u, params = rover
@@ -425,7 +425,7 @@ def test_property_heading_flip(rover, data):
 @settings(max_examples=200, deadline=None)
 @given(rovers(), st.floats(-math.pi, math.pi, **finite), st.floats(-3.0, 3.0, **finite))
 def test_property_rotation_equivariance_and_linearity(rover, alpha, lam):
-    """MATH.md §10 has no preferred direction: rotating the rover's wheel positions and
+    """docs/theory.md §10 has no preferred direction: rotating the rover's wheel positions and
     headings by alpha rotates (v_x, v_y) by alpha and leaves omega_z and every force
     component unchanged. The model is linear: scaling all u_i by lam scales the
     twist and the signed forces by lam."""
@@ -451,7 +451,7 @@ def test_property_rotation_equivariance_and_linearity(rover, alpha, lam):
     st.sampled_from([ACKERMANN, POINT_TURN]),
 )
 def test_property_zero_slip_for_any_common_icr(n, speed, mode):
-    """MATH.md §8/§10: any ICR away from the wheels, wheels aligned to it, §8 drive
+    """docs/theory.md §8/§10: any ICR away from the wheels, wheels aligned to it, §8 drive
     speeds: zero slip and recovered twist."""
     assume(np.linalg.norm(n) > 0.1)
     assume(abs(n[2]) > 0.05 if mode == POINT_TURN else math.hypot(n[0], n[1]) > 0.05)

@@ -1,4 +1,4 @@
-"""The synchronized (SM) and naive (NM) controllers: eq. 5-9 and eq. 15, MATH.md §4-7."""
+"""The synchronized (SM) and naive (NM) controllers: eq. 5-9 and eq. 15, docs/theory.md §4-7."""
 
 from __future__ import annotations
 
@@ -17,12 +17,12 @@ from icrsync_cli.core.simulation import event_target
 from icrsync_cli.inputs.config import default_rover
 
 # ---------------------------------------------------------------------------
-# eq. 8: the closed loop of the nested P-controller (MATH.md §5)
+# eq. 8: the closed loop of the nested P-controller (docs/theory.md §5)
 # ---------------------------------------------------------------------------
 
 
 def recursion_matrix(kv: float, ka: float, T: float) -> np.ndarray:
-    """State matrix on (p, v) of the three update lines of MATH.md §5, with p̂ = 0.
+    """State matrix on (p, v) of the three update lines of docs/theory.md §5, with p̂ = 0.
 
     Built by applying the update lines to the unit states, not from eq. 8.
     """
@@ -50,7 +50,7 @@ def sorted_eig(M: np.ndarray) -> np.ndarray:
     [(1.0, 4.0, 0.2), (5.0, 4.0, 0.2), (1.0, 20.0, 0.2), (0.5, 2.0, 0.1), (2.0, 1.0, 1.0)],
 )
 def test_closed_loop_poles_match_recursion(kv, ka, T):
-    """eq. 8 / MATH.md §5: the poles are the eigenvalues of the (p, v) recursion."""
+    """eq. 8 / docs/theory.md §5: the poles are the eigenvalues of the (p, v) recursion."""
     result = ctl.closed_loop_poles(kv, ka, T)
     np.testing.assert_allclose(
         as_complex(result["poles"]), sorted_eig(recursion_matrix(kv, ka, T)), atol=1e-12
@@ -61,7 +61,7 @@ def test_closed_loop_poles_match_recursion(kv, ka, T):
 @settings(max_examples=150, deadline=None)
 @given(kv=st.floats(0.05, 20.0), ka=st.floats(0.05, 40.0), T=st.floats(0.01, 1.0))
 def test_closed_loop_poles_property(kv, ka, T):
-    """eq. 8 / MATH.md §5: poles, 'stable' and 'no_overshoot' agree with the recursion."""
+    """eq. 8 / docs/theory.md §5: poles, 'stable' and 'no_overshoot' agree with the recursion."""
     eig = sorted_eig(recursion_matrix(kv, ka, T))
     trace, det = (
         float(np.trace(recursion_matrix(kv, ka, T))),
@@ -80,7 +80,7 @@ def test_default_gains_real_poles_inside_unit_circle():
     """eq. 8, rover-file contract: default gains at 5 Hz give real poles in the unit circle.
 
     ``ControllerGains`` documents z = 0.743 and 0.377; the unsaturated recursion of
-    MATH.md §5 then approaches the target without overshoot.
+    docs/theory.md §5 then approaches the target without overshoot.
     """
     gains = ControllerGains()
     assert gains.T == pytest.approx(0.2)
@@ -122,14 +122,14 @@ def test_unstable_poles_report_unstable():
 
 
 # ---------------------------------------------------------------------------
-# The corrected eq. 5-6 (MATH.md §4)
+# The corrected eq. 5-6 (docs/theory.md §4)
 # ---------------------------------------------------------------------------
 
 A_TEST = 0.03
 
 
 def test_max_accel_along_hand_example():
-    """Corrected eq. 5-6, MATH.md §4: the minimum over wheels, both signs of c_i."""
+    """Corrected eq. 5-6, docs/theory.md §4: the minimum over wheels, both signs of c_i."""
     J = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     g = np.array([0.01, -0.02, 0.0])
     # d = +x: c = (1, 0, 1); bounds 0.02 (wheel 0) and 0.03 (wheel 2); wheel 1 idle.
@@ -153,7 +153,7 @@ def check_alpha(J, g, d, alpha):
 @settings(max_examples=200, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12), beta=st.floats(-math.pi, math.pi))
 def test_max_accel_along_property(seed, n, beta):
-    """Corrected eq. 5-6, MATH.md §4: every |g_i + α c_i| <= A_max, the binding one equal."""
+    """Corrected eq. 5-6, docs/theory.md §4: every |g_i + α c_i| <= A_max, the binding one equal."""
     rng = np.random.default_rng(seed)
     J = rng.normal(size=(n, 2))
     g = rng.uniform(-A_TEST, A_TEST, size=n)
@@ -166,7 +166,7 @@ def test_max_accel_along_property(seed, n, beta):
 
 
 def test_max_accel_along_binding_wheel_equality():
-    """Corrected eq. 5-6, MATH.md §4 (eq. 6 as printed uses a_max,2 on both sides)."""
+    """Corrected eq. 5-6, docs/theory.md §4 (eq. 6 as printed uses a_max,2 on both sides)."""
     J = np.array([[0.5, -0.2], [-1.5, 0.4], [0.1, 0.9]])
     g = np.array([0.005, -0.01, 0.02])
     d = np.array([0.6, 0.8])
@@ -178,7 +178,7 @@ def test_max_accel_along_binding_wheel_equality():
 
 
 def test_max_accel_along_negative_when_idle_wheel_violates():
-    """MATH.md §4: a wheel with c_i = 0 and |g_i| > A_max makes every α infeasible."""
+    """docs/theory.md §4: a wheel with c_i = 0 and |g_i| > A_max makes every α infeasible."""
     J = np.array([[1.0, 0.0], [0.0, 1.0]])
     g = np.array([0.0, 0.05])
     assert ctl.max_accel_along(J, g, np.array([1.0, 0.0]), A_TEST) < 0.0
@@ -187,7 +187,7 @@ def test_max_accel_along_negative_when_idle_wheel_violates():
 
 
 def test_max_accel_along_negative_when_wheel_intervals_disjoint():
-    """MATH.md §4 / docstring: "negative when no acceleration along d is feasible".
+    """docs/theory.md §4 / docstring: "negative when no acceleration along d is feasible".
 
     Wheel 0 (c = 1, g = -0.07) needs α in [0.04, 0.10]; wheel 1 (c = 1, g = 0) needs
     α in [-0.03, 0.03]. No α works, so the result must be negative, or else satisfy
@@ -204,7 +204,7 @@ def test_max_accel_along_negative_when_wheel_intervals_disjoint():
 
 
 # ---------------------------------------------------------------------------
-# Projection onto the feasible polygon (MATH.md §4)
+# Projection onto the feasible polygon (docs/theory.md §4)
 # ---------------------------------------------------------------------------
 
 
@@ -234,7 +234,7 @@ def check_projection(a_des, G, h, rng):
 
 
 def test_project_to_polygon_feasible_returns_a_des():
-    """MATH.md §4: a desired acceleration that meets every limit is kept as it is."""
+    """docs/theory.md §4: a desired acceleration that meets every limit is kept as it is."""
     G = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
     h = np.ones(4)
     a_des = np.array([0.3, -0.9])
@@ -244,7 +244,7 @@ def test_project_to_polygon_feasible_returns_a_des():
 
 
 def test_project_to_polygon_hand_cases():
-    """MATH.md §4: nearest point of the square |x|, |y| <= 1 (edge and vertex cases)."""
+    """docs/theory.md §4: nearest point of the square |x|, |y| <= 1 (edge and vertex cases)."""
     G = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 2.0], [0.0, -1.0]])
     h = np.array([1.0, 1.0, 2.0, 1.0])
     rng = np.random.default_rng(1)
@@ -257,7 +257,7 @@ def test_project_to_polygon_hand_cases():
 
 
 def test_project_to_polygon_empty():
-    """MATH.md §4: with no feasible acceleration the least-violating one is flagged."""
+    """docs/theory.md §4: with no feasible acceleration the least-violating one is flagged."""
     G = np.array([[1.0, 0.0], [-1.0, 0.0]])
     h = np.array([-1.0, -1.0])  # x <= -1 and x >= 1
     a, ok = ctl.project_to_polygon(np.array([0.5, 0.5]), G, h)
@@ -272,7 +272,7 @@ def test_project_to_polygon_empty():
 @settings(max_examples=150, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), m=st.integers(3, 12))
 def test_project_to_polygon_property(seed, m):
-    """MATH.md §4: on random polygons containing the origin, the result is feasible and
+    """docs/theory.md §4: on random polygons containing the origin, the result is feasible and
     at least as close to a_des as any of 2000 random feasible points."""
     rng = np.random.default_rng(seed)
     beta = rng.uniform(-math.pi, math.pi, size=m)
@@ -322,7 +322,7 @@ def test_potential_field_reduced_linearly_with_distance():
 
 
 # ---------------------------------------------------------------------------
-# SM and NM on the ExoMars breadboard (paper §II, eq. 15, MATH.md §7, §12)
+# SM and NM on the ExoMars breadboard (paper §II, eq. 15, docs/theory.md §7, §12)
 # ---------------------------------------------------------------------------
 
 ROVER = default_rover()
@@ -351,12 +351,12 @@ def test_controller_at_rest_on_target_commands_zero(name):
 
 
 def test_sm_commands_respect_limits_over_transition():
-    """eq. 4-9, MATH.md §4: SM to (1, 0) keeps |ω_c| <= Ω_max, |Δω_c| <= A_max T.
+    """eq. 4-9, docs/theory.md §4: SM to (1, 0) keeps |ω_c| <= Ω_max, |Δω_c| <= A_max T.
 
     The actuator is fed back through ``step_actuators`` for 100 periods (20 s). The
     plan never exceeds A_max (eq. 4) or Ω_max (eq. 3) at any wheel unless the step is
-    flagged infeasible (MATH.md §4: "never silently exceed the limit"), the wheels stay
-    synchronized (MATH.md §4: max steering RMSE under 0.05°) and the plan approaches
+    flagged infeasible (docs/theory.md §4: "never silently exceed the limit"), the wheels stay
+    synchronized (docs/theory.md §4: max steering RMSE under 0.05°) and the plan approaches
     the target without significant overshoot (eq. 8, real positive poles; saturation
     and the ICR estimate in the loop allow a sub-millimetre excess).
     """
@@ -394,7 +394,7 @@ def test_sm_commands_respect_limits_over_transition():
 
 
 def test_nm_commands_follow_eq15_over_transition():
-    """eq. 15 with the braking cap of MATH.md §7: NM to (1, 0) keeps |ω_c| <= Ω_max.
+    """eq. 15 with the braking cap of docs/theory.md §7: NM to (1, 0) keeps |ω_c| <= Ω_max.
 
     NM commands Ω_max at once and leaves the ramp to the motor (paper §IV), so the
     rate step bound |Δω_c| <= A_max T does not apply to it; the command is checked

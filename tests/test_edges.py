@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from icrsync_cli.core import controllers as ctl
 
 # ---------------------------------------------------------------------------
-# --saturation paper respects both ends of the admissible interval (MATH.md §4)
+# --saturation paper respects both ends of the admissible interval (docs/theory.md §4)
 # ---------------------------------------------------------------------------
 
 

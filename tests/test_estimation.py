@@ -1,4 +1,4 @@
-"""Tests of the ICR extended Kalman filter ``IcrEKF`` (paper §III, MATH.md §1-3 and §9).
+"""Tests of the ICR extended Kalman filter ``IcrEKF`` (paper §III, docs/theory.md §1-3 and §9).
 
 Expected values come from ``icrsync_cli.core.kinematics`` (eq. 1-3, independent of the
 filter's own complex-number measurement model), from central differences, and from a
@@ -24,7 +24,7 @@ from icrsync_cli.core.estimation import (
     state_transition,
 )
 
-# ExoMars breadboard, MATH.md §12: FL, FR, CL, CR, RL, RR.
+# ExoMars breadboard, docs/theory.md §12: FL, FR, CL, CR, RL, RR.
 EXOMARS = np.array(
     [[0.68, 0.60], [0.68, -0.60], [0.0, 0.60], [0.0, -0.60], [-0.68, 0.60], [-0.68, -0.60]]
 )
@@ -110,7 +110,7 @@ def textbook_update(ekf: IcrEKF, x, P, z, active=None):
 @pytest.mark.parametrize("chart", kin.CHARTS)
 @pytest.mark.parametrize("rover", ["exomars", "random4"])
 def test_measurement_model_and_H_match_central_differences(chart, rover):
-    """eq. 12 / MATH.md §3: H = [[J, 0], [M, J]] equals central differences of h(x).
+    """eq. 12 / docs/theory.md §3: H = [[J, 0], [M, J]] equals central differences of h(x).
 
     h(x) = [s(q), J(q) q̇] (eq. 1-3) is taken from ``kinematics``; the filter's own
     h must agree with it, and row i of M must equal ``angle_hessian(q)[i] @ q̇``.
@@ -185,7 +185,7 @@ INIT_CASES = [
     # Parallel wheels: the ICR at infinity n = (0, 1, 0), i.e. phi = theta = pi/2.
     (kin.UNISPHERE, (math.pi / 2, math.pi / 2), (0.02, 0.01), (1.4, 1.4)),
     (kin.UNISPHERE, (math.pi / 2, math.pi / 2), (-0.03, 0.0), None),
-    # A hint one turn away selects the representative theta + 2 pi (MATH.md §2).
+    # A hint one turn away selects the representative theta + 2 pi (docs/theory.md §2).
     (
         kin.UNISPHERE,
         (ACKERMANN_Q[0], ACKERMANN_Q[1] + 2 * math.pi),
@@ -197,7 +197,7 @@ INIT_CASES = [
 
 @pytest.mark.parametrize(("chart", "q", "qdot", "near"), INIT_CASES)
 def test_initialization_recovers_state_from_noiseless_measurements(chart, q, qdot, near):
-    """§III-B / MATH.md §9: axis intersections → LM → chart point, then eq. 14 for q̇.
+    """§III-B / docs/theory.md §9: axis intersections → LM → chart point, then eq. 14 for q̇.
 
     With noiseless angles and rates (zero variances, floored) the state comes back
     exactly, including the parallel-wheel ICR at infinity.
@@ -242,7 +242,7 @@ def test_initialization_skips_inactive_wheels_and_missing_entries():
 
 
 def test_initialization_in_cartesian_chart_rejects_icr_at_infinity():
-    """MATH.md §2: point-turn (cartesian) mode cannot represent parallel wheels."""
+    """docs/theory.md §2: point-turn (cartesian) mode cannot represent parallel wheels."""
     ekf = make_filter(EXOMARS, kin.CARTESIAN)
     with pytest.raises(ValueError):
         ekf.initialize(np.zeros(6), np.zeros(6))
@@ -255,7 +255,7 @@ def test_initialization_in_cartesian_chart_rejects_icr_at_infinity():
 
 @pytest.mark.parametrize("chart", kin.CHARTS)
 def test_angle_innovation_wraps_by_pi(chart):
-    """MATH.md §9: wheel axes are lines, so s and s ± pi are the same measurement."""
+    """docs/theory.md §9: wheel axes are lines, so s and s ± pi are the same measurement."""
     ekf = make_filter(EXOMARS, chart)
     x = np.array([0.3, -0.2, 0.01, 0.02]) if chart == kin.CARTESIAN else np.r_[ACKERMANN_Q, 0, 0]
     ekf.set_state(x, np.diag([1e-3, 1e-3, 1e-4, 1e-4]))
@@ -342,7 +342,7 @@ def test_inactive_wheel_is_the_same_as_its_entries_missing():
 
 
 def test_wheel_under_the_icr_is_left_out():
-    """MATH.md §1: s_i is undefined where the ICR sits on wheel i, so its rows are unused."""
+    """docs/theory.md §1: s_i is undefined where the ICR sits on wheel i, so its rows are unused."""
     ekf = make_filter()
     z = ekf.measurement(np.array([0.0, 0.5, 0.01, 0.0]))
     ekf.set_state(np.array([0.0, 0.6, 0.01, 0.0]), np.eye(4) * 1e-3)  # on wheel CL

@@ -1,4 +1,4 @@
-"""Steering kinematics: eq. 1-4 and the corrections of MATH.md §1-3, §9 and §12.
+"""Steering kinematics: eq. 1-4 and the corrections of docs/theory.md §1-3, §9 and §12.
 
 Every analytic derivative is checked against central differences of the function it
 differentiates, in both planning charts, on the ExoMars breadboard at the ICRs of the
@@ -19,14 +19,14 @@ from icrsync_cli.core.model import ACKERMANN, POINT_TURN, SteeringLimits
 
 INF = math.inf
 
-#: ExoMars breadboard (paper Table II, MATH.md §12): FL, FR, CL, CR, RL, RR.
+#: ExoMars breadboard (paper Table II, docs/theory.md §12): FL, FR, CL, CR, RL, RR.
 EXOMARS = np.array(
     [[0.68, 0.60], [0.68, -0.60], [0.0, 0.60], [0.0, -0.60], [-0.68, 0.60], [-0.68, -0.60]]
 )
 #: Steering limits of paper Table II with the ±90° range of configs/exomars.yaml.
 EXOMARS_LIMITS = SteeringLimits(0.16, 0.0302, -1.5707963, 1.5707963)
 
-#: Paper Table I, point-turn sequence (MATH.md §12): ICR (x, y) in m.
+#: Paper Table I, point-turn sequence (docs/theory.md §12): ICR (x, y) in m.
 POINT_TURN_SEQ = [
     (0.0, 0.0),
     (1.0, 0.0),
@@ -36,7 +36,7 @@ POINT_TURN_SEQ = [
     (0.0, 0.0),
     (0.0, 0.0),
 ]
-#: Paper Table I, Ackermann sequence (MATH.md §12): ICR (x, y) in m.
+#: Paper Table I, Ackermann sequence (docs/theory.md §12): ICR (x, y) in m.
 ACKERMANN_SEQ = [
     (0.0, INF),
     (0.0, 0.70),
@@ -121,7 +121,7 @@ def fd_hessian(positions, q, chart, h):
 
 
 def check_derivatives(positions, q, qdot, chart):
-    """All of MATH.md §3 against central differences at one chart point."""
+    """All of docs/theory.md §3 against central differences at one chart point."""
     r = chart_length(positions, q, chart)
     J = kin.jacobian(positions, q, chart)
     J_fd = fd_jacobian(positions, q, chart, 1e-4 * r)
@@ -182,21 +182,21 @@ PROPERTY = settings(max_examples=150, deadline=None)
 
 
 # ---------------------------------------------------------------------------
-# eq. 3-4: J, g and the Hessian against central differences (MATH.md §3)
+# eq. 3-4: J, g and the Hessian against central differences (docs/theory.md §3)
 # ---------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("qdot", FIXED_QDOTS, ids=["slow", "fast", "y-only"])
 @pytest.mark.parametrize("icr", TABLE_I_FINITE)
 def test_cartesian_derivatives_exomars_table_i(icr, qdot):
-    """eq. 3-4, MATH.md §3 (Cartesian): J, g, ∇²s vs central differences, Table I ICRs."""
+    """eq. 3-4, docs/theory.md §3 (Cartesian): J, g, ∇²s vs central differences, Table I ICRs."""
     check_derivatives(EXOMARS, np.array(icr), qdot, kin.CARTESIAN)
 
 
 @pytest.mark.parametrize("qdot", FIXED_QDOTS, ids=["slow", "fast", "theta-only"])
 @pytest.mark.parametrize("icr", TABLE_I_ALL)
 def test_unisphere_derivatives_exomars_table_i(icr, qdot):
-    """eq. 3-4, MATH.md §3 (unisphere): J, g, ∇²s vs central differences, Table I ICRs.
+    """eq. 3-4, docs/theory.md §3 (unisphere): J, g, ∇²s vs central differences, Table I ICRs.
 
     Both representatives ``(phi, theta)`` and ``(pi - phi, theta + pi)`` are checked.
     """
@@ -206,7 +206,7 @@ def test_unisphere_derivatives_exomars_table_i(icr, qdot):
 
 
 def test_cartesian_closed_forms_exomars():
-    """MATH.md §3 (Cartesian): J_i = (-W, U)/r2 and g_i = 2(U vx + W vy)(W vx - U vy)/r2²."""
+    """docs/theory.md §3 (Cartesian): J_i = (-W, U)/r2 and g_i = 2(U vx + W vy)(W vx - U vy)/r2²."""
     q, v = np.array([1.0, 0.3]), np.array([0.04, -0.03])
     U, W = q[0] - EXOMARS[:, 0], q[1] - EXOMARS[:, 1]
     r2 = U**2 + W**2
@@ -219,7 +219,7 @@ def test_cartesian_closed_forms_exomars():
 @PROPERTY
 @given(P=rovers(), x=coord, y=coord, qdot=rates)
 def test_cartesian_derivatives_random_rovers(P, x, y, qdot):
-    """eq. 3-4, MATH.md §3 (Cartesian): derivatives vs central differences, random rovers."""
+    """eq. 3-4, docs/theory.md §3 (Cartesian): derivatives vs central differences, random rovers."""
     q = np.array([x, y])
     n = kin.n_from_q(q, kin.CARTESIAN)
     if not far_from_wheels(P, n):
@@ -230,7 +230,7 @@ def test_cartesian_derivatives_random_rovers(P, x, y, qdot):
 @PROPERTY
 @given(P=rovers(), phi=phis, theta=thetas, qdot=rates)
 def test_unisphere_derivatives_random_rovers(P, phi, theta, qdot):
-    """eq. 3-4, MATH.md §3 (unisphere): derivatives vs central differences, random rovers."""
+    """eq. 3-4, docs/theory.md §3 (unisphere): derivatives vs central differences, random rovers."""
     q = np.array([phi, theta])
     n = kin.n_from_q(q, kin.UNISPHERE)
     if not far_from_wheels(P, n):
@@ -239,7 +239,7 @@ def test_unisphere_derivatives_random_rovers(P, phi, theta, qdot):
 
 
 # ---------------------------------------------------------------------------
-# eq. 1-2: every wheel axis passes through the ICR (MATH.md §1)
+# eq. 1-2: every wheel axis passes through the ICR (docs/theory.md §1)
 # ---------------------------------------------------------------------------
 
 
@@ -259,19 +259,20 @@ def check_axes_through_icr(positions: np.ndarray, n: np.ndarray) -> None:
 
 @pytest.mark.parametrize("icr", TABLE_I_ALL + [(0.0, -INF), (-INF, 0.0)])
 def test_axes_through_icr_exomars_table_i(icr):
-    """eq. 1-2, MATH.md §1: every axis (-sin s, cos s) passes through the Table I ICRs."""
+    """eq. 1-2, docs/theory.md §1: every axis (-sin s, cos s) passes through the Table I ICRs."""
     n = kin.icr_to_n(icr)
     check_axes_through_icr(EXOMARS, n)
     check_axes_through_icr(EXOMARS, -n)
 
 
 def test_axes_exomars_known_angles():
-    """MATH.md §2/§12: straight ahead is all zeros, sideways all ±pi/2, (0, 0.7) FL 1.42 rad."""
+    """docs/theory.md §2/§12: straight ahead is all zeros, sideways all ±pi/2,
+    (0, 0.7) FL 1.42 rad."""
     np.testing.assert_allclose(kin.steering_angles_from_n(EXOMARS, np.array([0.0, 1.0, 0.0])), 0.0)
     sideways = kin.steering_angles_from_n(EXOMARS, np.array([1.0, 0.0, 0.0]))
     np.testing.assert_allclose(np.abs(sideways), math.pi / 2)
     s = kin.steering_angles_from_n(EXOMARS, kin.icr_to_n((0.0, 0.7)))
-    # FL: -arctan(-0.68 / 0.1) (MATH.md §12 quotes 1.42 rad); RL is its mirror image.
+    # FL: -arctan(-0.68 / 0.1) (docs/theory.md §12 quotes 1.42 rad); RL is its mirror image.
     assert s[0] == pytest.approx(math.atan(6.8), abs=1e-12)
     assert s[0] == pytest.approx(1.42, abs=0.01)
     assert s[4] == pytest.approx(-s[0], abs=1e-12)
@@ -281,7 +282,7 @@ def test_axes_exomars_known_angles():
 @PROPERTY
 @given(P=rovers(), x=coord, y=coord)
 def test_axes_through_finite_icr_random(P, x, y):
-    """eq. 1-2, MATH.md §1: axes pass through a finite ICR, random rovers."""
+    """eq. 1-2, docs/theory.md §1: axes pass through a finite ICR, random rovers."""
     n = kin.icr_to_n((x, y))
     if not far_from_wheels(P, n, 1e-3):
         return
@@ -292,12 +293,12 @@ def test_axes_through_finite_icr_random(P, x, y):
 @PROPERTY
 @given(P=rovers(), theta=thetas)
 def test_axes_parallel_at_infinity_random(P, theta):
-    """eq. 1-2, MATH.md §1: for n_z = 0 all axes are parallel to (n_x, n_y)."""
+    """eq. 1-2, docs/theory.md §1: for n_z = 0 all axes are parallel to (n_x, n_y)."""
     check_axes_through_icr(P, np.array([math.cos(theta), math.sin(theta), 0.0]))
 
 
 # ---------------------------------------------------------------------------
-# The best-fit ICR and the steering RMSE (MATH.md §9)
+# The best-fit ICR and the steering RMSE (docs/theory.md §9)
 # ---------------------------------------------------------------------------
 
 FIT_CASES = [kin.icr_to_n(icr) for icr in TABLE_I_ALL] + [
@@ -310,7 +311,7 @@ FIT_CASES = [kin.icr_to_n(icr) for icr in TABLE_I_ALL] + [
 
 @pytest.mark.parametrize("n_true", FIT_CASES, ids=lambda n: np.array2string(n, precision=3))
 def test_fit_icr_recovers_exact_icr_exomars(n_true):
-    """MATH.md §9: LM recovers the ICR from exact angles, cold and warm started."""
+    """docs/theory.md §9: LM recovers the ICR from exact angles, cold and warm started."""
     s = kin.steering_angles_from_n(EXOMARS, n_true)
     cold = kin.fit_icr(EXOMARS, s)
     assert kin.sphere_distance(cold, n_true) < 1e-8
@@ -326,7 +327,7 @@ def test_fit_icr_recovers_exact_icr_exomars(n_true):
 @PROPERTY
 @given(P=rovers(), x=coord, y=coord, data=st.data())
 def test_fit_icr_recovers_exact_icr_random(P, x, y, data):
-    """MATH.md §9: LM recovers a random ICR from exact angles, cold and warm started."""
+    """docs/theory.md §9: LM recovers a random ICR from exact angles, cold and warm started."""
     n_true = kin.icr_to_n((x, y))
     if not far_from_wheels(P, n_true):
         return
@@ -342,7 +343,8 @@ def test_fit_icr_recovers_exact_icr_random(P, x, y, data):
 @pytest.mark.parametrize("wheel", [0, 3])
 @pytest.mark.parametrize("delta", [1e-3, -2e-3])
 def test_steering_rmse_known_values_exomars(icr, wheel, delta):
-    """MATH.md §9 / paper Fig. 9: RMSE 0 when exact, |δ|/sqrt(N) at the true ICR, refit lower."""
+    """docs/theory.md §9 / paper Fig. 9: RMSE 0 when exact, |δ|/sqrt(N) at the true ICR,
+    refit lower."""
     n_true = kin.icr_to_n(icr)
     s = kin.steering_angles_from_n(EXOMARS, n_true)
     assert kin.steering_rmse(EXOMARS, s, n_true) == pytest.approx(0.0, abs=1e-15)
@@ -364,7 +366,7 @@ def test_steering_rmse_known_values_exomars(icr, wheel, delta):
 @PROPERTY
 @given(P=rovers(), x=coord, y=coord, data=st.data())
 def test_steering_rmse_one_perturbed_wheel_random(P, x, y, data):
-    """MATH.md §9: with one of N wheels off by δ, 0 < refit RMSE <= |δ|/sqrt(N)."""
+    """docs/theory.md §9: with one of N wheels off by δ, 0 < refit RMSE <= |δ|/sqrt(N)."""
     n_true = kin.icr_to_n((x, y))
     if not far_from_wheels(P, n_true, 0.3):
         return
@@ -381,9 +383,9 @@ def test_steering_rmse_one_perturbed_wheel_random(P, x, y, data):
 
 @pytest.mark.parametrize("angle", [1e-9, 1e-7, 1e-5, 1e-3, 0.1, 1.0, math.pi / 2])
 def test_sphere_distance_resolves_small_angles(angle):
-    """MATH.md §1/§9: sphere_distance is the projective angle, to 1e-10 rad absolute.
+    """docs/theory.md §1/§9: sphere_distance is the projective angle, to 1e-10 rad absolute.
 
-    ICR fits are judged with ``sphere_distance < 1e-8`` (MATH.md §9 refinement), so it
+    ICR fits are judged with ``sphere_distance < 1e-8`` (docs/theory.md §9 refinement), so it
     must resolve angles well below 1e-8 rad; n and -n are the same point.
     """
     a = np.array([0.3, -0.4, 0.866])
@@ -397,13 +399,13 @@ def test_sphere_distance_resolves_small_angles(angle):
 
 
 # ---------------------------------------------------------------------------
-# Charts and representatives (MATH.md §2)
+# Charts and representatives (docs/theory.md §2)
 # ---------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("icr", TABLE_I_FINITE + [(3.0, -2.0)])
 def test_cartesian_round_trip(icr):
-    """MATH.md §2: q_from_n(n_from_q(q)) == q in the Cartesian chart."""
+    """docs/theory.md §2: q_from_n(n_from_q(q)) == q in the Cartesian chart."""
     q = np.array(icr)
     np.testing.assert_allclose(
         kin.q_from_n(kin.n_from_q(q, kin.CARTESIAN), kin.CARTESIAN), q, atol=1e-14
@@ -411,7 +413,7 @@ def test_cartesian_round_trip(icr):
 
 
 def test_cartesian_chart_rejects_infinity():
-    """MATH.md §2: an ICR at infinity has no Cartesian chart point."""
+    """docs/theory.md §2: an ICR at infinity has no Cartesian chart point."""
     with pytest.raises(ValueError, match="infinity"):
         kin.q_from_n(np.array([0.0, 1.0, 0.0]), kin.CARTESIAN)
 
@@ -419,7 +421,7 @@ def test_cartesian_chart_rejects_infinity():
 @PROPERTY
 @given(P=rovers(), phi=phis, theta=st.floats(-10.0, 10.0))
 def test_unisphere_round_trip_and_representatives(P, phi, theta):
-    """MATH.md §2: (phi, theta), (pi - phi, theta + pi), (phi, theta + 2 pi) are one ICR.
+    """docs/theory.md §2: (phi, theta), (pi - phi, theta + pi), (phi, theta + 2 pi) are one ICR.
 
     ``q_from_n(n_from_q(q))`` gives an equivalent point (same n up to sign, same
     angles), and with ``near=q`` gives ``q`` itself.
@@ -448,13 +450,13 @@ def test_unisphere_round_trip_and_representatives(P, phi, theta):
 @given(P=rovers(), theta=thetas)
 @settings(max_examples=50, deadline=None)
 def test_unisphere_equator_all_wheels_parallel(P, theta):
-    """MATH.md §2: on the equator phi = pi/2 every wheel has s = theta - pi/2 (mod pi)."""
+    """docs/theory.md §2: on the equator phi = pi/2 every wheel has s = theta - pi/2 (mod pi)."""
     s = kin.steering_angles(P, np.array([math.pi / 2, theta]), kin.UNISPHERE)
     np.testing.assert_allclose(kin.wrap_axis(s - (theta - math.pi / 2)), 0.0, atol=1e-12)
 
 
 def test_nearest_representative_crosses_equator():
-    """MATH.md §2 (paper Fig. 10): (0, +0.7) -> (0, -0.7) passes through infinity.
+    """docs/theory.md §2 (paper Fig. 10): (0, +0.7) -> (0, -0.7) passes through infinity.
 
     The target representative nearest the current state makes the straight chart path
     cross phi = pi/2; n_z changes sign and the ICR never enters the strip |y| < 0.6.
@@ -478,7 +480,7 @@ def test_nearest_representative_crosses_equator():
 
 
 def test_nearest_representative_keeps_theta_continuous():
-    """MATH.md §2: a target near theta = ±pi is expressed near the current theta."""
+    """docs/theory.md §2: a target near theta = ±pi is expressed near the current theta."""
     q0 = np.array([1.0, math.pi - 0.05])
     n = kin.n_from_q(np.array([1.0, -math.pi + 0.05]), kin.UNISPHERE)
     q1 = kin.q_from_n(n, kin.UNISPHERE, near=q0)
@@ -486,7 +488,7 @@ def test_nearest_representative_keeps_theta_continuous():
 
 
 # ---------------------------------------------------------------------------
-# Homogeneous ICRs (MATH.md §1-2)
+# Homogeneous ICRs (docs/theory.md §1-2)
 # ---------------------------------------------------------------------------
 
 
@@ -501,7 +503,7 @@ def test_nearest_representative_keeps_theta_continuous():
     ],
 )
 def test_icr_to_n_and_back(icr, expected):
-    """MATH.md §2: [0, .inf] -> (0, 1, 0), [.inf, 0] -> (1, 0, 0), finite (x, y, 1)/norm."""
+    """docs/theory.md §2: [0, .inf] -> (0, 1, 0), [.inf, 0] -> (1, 0, 0), finite (x, y, 1)/norm."""
     n = kin.icr_to_n(icr)
     np.testing.assert_allclose(n, expected, atol=1e-15)
     assert np.linalg.norm(n) == pytest.approx(1.0)
@@ -516,19 +518,19 @@ def test_icr_to_n_and_back(icr, expected):
 
 @pytest.mark.parametrize("icr", [(math.nan, 0.0), (0.0, math.nan), (math.nan, math.inf)])
 def test_icr_to_n_rejects_nan(icr):
-    """MATH.md §2: a NaN ICR coordinate is an error, not a silent NaN vector."""
+    """docs/theory.md §2: a NaN ICR coordinate is an error, not a silent NaN vector."""
     with pytest.raises(ValueError, match="NaN"):
         kin.icr_to_n(icr)
 
 
 def test_icr_to_n_rejects_two_infinities():
-    """MATH.md §2: only one coordinate of an ICR at infinity may be infinite."""
+    """docs/theory.md §2: only one coordinate of an ICR at infinity may be infinite."""
     with pytest.raises(ValueError, match="infinite"):
         kin.icr_to_n((INF, INF))
 
 
 # ---------------------------------------------------------------------------
-# Reachability (MATH.md §1 frontiers, §12 Table I)
+# Reachability (docs/theory.md §1 frontiers, §12 Table I)
 # ---------------------------------------------------------------------------
 
 
@@ -536,7 +538,7 @@ def test_icr_to_n_rejects_two_infinities():
     ("mode", "sequence"), [(POINT_TURN, POINT_TURN_SEQ), (ACKERMANN, ACKERMANN_SEQ)]
 )
 def test_transition_problem_none_for_table_i(mode, sequence):
-    """Paper Table I / MATH.md §12: every consecutive pair of both sequences is reachable."""
+    """Paper Table I / docs/theory.md §12: every consecutive pair of both sequences is reachable."""
     previous = None
     for icr in sequence:
         assert kin.transition_problem(EXOMARS, EXOMARS_LIMITS, mode, previous, icr) is None
@@ -567,26 +569,27 @@ def test_transition_problem_none_for_table_i(mode, sequence):
     ],
 )
 def test_transition_problem_reasons(limits, mode, icr_from, icr_to):
-    """MATH.md §1: ICR on a wheel, crossing a frontier W_i = 0, or out of range is refused."""
+    """docs/theory.md §1: ICR on a wheel, crossing a frontier W_i = 0, or out of range is
+    refused."""
     reason = kin.transition_problem(EXOMARS, limits, mode, icr_from, icr_to)
     assert isinstance(reason, str) and reason
     assert "wheel" in reason or "infinity" in reason
 
 
 def test_transition_problem_range_reason_names_the_wheel():
-    """MATH.md §12: FL needs 1.42 rad for (0, 0.7), outside a ±1 rad range."""
+    """docs/theory.md §12: FL needs 1.42 rad for (0, 0.7), outside a ±1 rad range."""
     limits = SteeringLimits(0.16, 0.0302, -1.0, 1.0)
     reason = kin.transition_problem(EXOMARS, limits, ACKERMANN, (0.0, INF), (0.0, 0.7))
     assert "wheel 0" in reason and "81.6" in reason
 
 
 # ---------------------------------------------------------------------------
-# Axis wrapping (MATH.md §9)
+# Axis wrapping (docs/theory.md §9)
 # ---------------------------------------------------------------------------
 
 
 def test_wrap_axis_fixed_values():
-    """MATH.md §9: wheel axes are lines; wrap_axis folds to [-pi/2, pi/2)."""
+    """docs/theory.md §9: wheel axes are lines; wrap_axis folds to [-pi/2, pi/2)."""
     values = np.array([0.0, 0.3, math.pi / 2, -math.pi / 2, math.pi, 3.0, -3.0, 2 * math.pi + 0.1])
     expected = np.array(
         [0.0, 0.3, -math.pi / 2, -math.pi / 2, 0.0, 3.0 - math.pi, math.pi - 3.0, 0.1]
@@ -598,7 +601,8 @@ def test_wrap_axis_fixed_values():
 @settings(max_examples=200, deadline=None)
 @given(a=st.floats(-50.0, 50.0), k=st.integers(-6, 6))
 def test_wrap_axis_range_and_period(a, k):
-    """MATH.md §9: wrap_axis lands in [-pi/2, pi/2), differs by a multiple of pi, period pi."""
+    """docs/theory.md §9: wrap_axis lands in [-pi/2, pi/2), differs by a multiple of pi,
+    period pi."""
     w = float(kin.wrap_axis(a))
     assert -math.pi / 2 <= w < math.pi / 2
     m = (a - w) / math.pi

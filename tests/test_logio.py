@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import shutil
@@ -632,11 +633,15 @@ def test_damaged_index_falls_back_to_a_complete_scan(tmp_path, long_log):
 
 @pytest.mark.parametrize("finished", [True, False])
 def test_corrupt_chunk_ends_the_scan(tmp_path, long_log, finished):
-    """A flipped byte fails the chunk CRC: the messages before that chunk are kept."""
+    """A flipped byte in a (compressed) chunk fails its CRC or its decompression: the
+    messages before that chunk are kept."""
     raw, full = long_log
-    at = raw.index(b'"yaw":0.1', len(raw) // 2) + len(b'"yaw":0.')
+    with io.BytesIO(raw) as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    chunk = next(c for c in chunks if c.chunk_start_offset > len(raw) // 2)
+    at = chunk.chunk_start_offset + chunk.chunk_length // 2
     bad = bytearray(raw if finished else raw[: int(len(raw) * 0.9)])
-    bad[at : at + 1] = b"2"
+    bad[at] ^= 0xFF
     path = tmp_path / "corrupt.mcap"
     path.write_bytes(bytes(bad))
     data, _ = read_truncated(path)

@@ -1,8 +1,8 @@
-"""The time-optimal synchronized controller ``to`` (issue 8, MATH.md §11).
+"""The time-optimal synchronized controller ``to`` (issue 8, docs/theory.md §11).
 
-The timing law is checked against the closed-form rest-to-rest time of MATH.md §11,
+The timing law is checked against the closed-form rest-to-rest time of docs/theory.md §11,
 against its own limits on the real ExoMars paths and on random paths; the path
-checks against the frontiers and wheels of MATH.md §1; the controller against SM on
+checks against the frontiers and wheels of docs/theory.md §1; the controller against SM on
 every Table I transition started from rest, and on transitions interrupted by a new
 event.
 """
@@ -45,7 +45,7 @@ LIMITS = ROVER.steering
 T = ROVER.controller.T
 INF = math.inf
 
-#: Table I transitions (MATH.md §12), as (mode, from ICR, to ICR).
+#: Table I transitions (docs/theory.md §12), as (mode, from ICR, to ICR).
 TABLE_I = {
     POINT_TURN: [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (1.0, 0.3), (-1.0, -0.3), (0.0, 0.0)],
     ACKERMANN: [
@@ -85,7 +85,7 @@ def _margined(options=None):
 )
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_single_linear_wheel_matches_the_rest_to_rest_bound(delta_s, sign):
-    """MATH.md §11: one wheel with s(λ) = Δs λ from rest to rest is the triangle
+    """docs/theory.md §11: one wheel with s(λ) = Δs λ from rest to rest is the triangle
     (Δs <= Ω²/A) or trapezoid of the closed form, within 0.5%."""
     lam = np.linspace(0.0, 1.0, 401)
     ds = sign * delta_s
@@ -175,7 +175,7 @@ def monotone_paths(draw):
 @settings(max_examples=50, deadline=None)
 @given(monotone_paths())
 def test_timing_law_respects_limits_on_random_monotone_paths(case):
-    """Property (MATH.md §11): at every grid point, at both ends of every segment,
+    """Property (docs/theory.md §11): at every grid point, at both ends of every segment,
     |s' λ̇| <= Ω and |s'' λ̇² + s' λ̈| <= A; the time is finite, at least the
     unsynchronized lower bound (within the grid's discretisation), λ is monotone and
     the end is at rest."""
@@ -199,7 +199,7 @@ def test_timing_law_respects_limits_on_random_monotone_paths(case):
 
 @pytest.mark.parametrize("chart", [kin.CARTESIAN, kin.UNISPHERE])
 def test_angle_derivatives_match_kinematics_and_finite_differences(chart):
-    """s' = J q' and s'' = J q'' + g(q, q') (MATH.md §3), vectorised along a Bézier."""
+    """s' = J q' and s'' = J q'' + g(q, q') (docs/theory.md §3), vectorised along a Bézier."""
     if chart == kin.CARTESIAN:
         ctrl = np.array([[1.0, 0.3], [0.6, -0.3], [-0.6, 0.3], [-1.0, -0.3]])
     else:
@@ -238,7 +238,7 @@ def _problem(chart, q0, q1, limits=LIMITS, n=400):
 
 
 def test_path_checks_refuse_frontiers_wheels_range_and_pole():
-    """MATH.md §1-2: a path across a frontier W_i = 0, one passing over (or within
+    """docs/theory.md §1-2: a path across a frontier W_i = 0, one passing over (or within
     0.05 m of) a wheel, one taking a wheel out of its range, one through the
     unisphere pole are refused; the Table I paths are accepted."""
     # Point turn: leaving the strip |y| < 0.6 crosses the left wheels' frontier.
@@ -318,7 +318,7 @@ def test_plans_never_break_a_limit(plans, case, optimise):
 @pytest.mark.parametrize("case", PLAN_CASES, ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
 def test_optimised_path_is_never_slower(plans, case):
     """The optimised plan keeps the faster of straight and Bézier, and no plan beats
-    the unsynchronized lower bound of MATH.md §11."""
+    the unsynchronized lower bound of docs/theory.md §11."""
     straight, best = plans[case, False], plans[case, True]
     assert best.total_time <= straight.total_time + 1e-9
     chart, q0, q1 = _chart_points(*case)
@@ -391,7 +391,7 @@ def test_to_is_faster_than_sm_on_every_transition(transition_runs, mode):
 
 @pytest.mark.parametrize("mode", list(MODES))
 def test_to_is_close_to_the_lower_bound(transition_runs, mode):
-    """Mean arrival / lower bound (MATH.md §11) at most 1.40 in each mode."""
+    """Mean arrival / lower bound (docs/theory.md §11) at most 1.40 in each mode."""
     to = _moves(transition_runs[mode, "to"][1].summary)
     ratios = [a["arrival_s"] / a["lower_bound_s"] for a in to]
     assert np.mean(ratios) <= 1.40, ratios

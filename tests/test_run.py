@@ -35,7 +35,7 @@ def runs(point_turn_file, ackermann_file):
 
 @pytest.mark.parametrize("sequence", ["point_turn", "ackermann"])
 def test_sm_stays_synchronized_within_limits(runs, sequence):
-    """Paper §II with MATH.md §4: SM's true steering RMSE (Fig. 9 metric) stays
+    """Paper §II with docs/theory.md §4: SM's true steering RMSE (Fig. 9 metric) stays
     at or below 0.05° on average, no command is clipped by the actuator, the actual
     rates and accelerations never exceed Omega_max and A_max (Table II), and the run
     ends within 0.5° of the last target."""
@@ -57,13 +57,13 @@ def test_naive_method_is_far_less_synchronized_in_point_turn(runs):
 
 
 def test_naive_method_still_reaches_its_targets(runs):
-    """MATH.md §7: the braking cap makes NM stop on target instead of overshooting."""
+    """docs/theory.md §7: the braking cap makes NM stop on target instead of overshooting."""
     for sequence in ("point_turn", "ackermann"):
         assert runs[(sequence, "nm")].summary["final_error_deg"] <= 0.5
 
 
 def test_ackermann_crosses_infinity_with_parallel_wheels(runs):
-    """MATH.md §2 and paper Fig. 10: from ICR (0, +0.7) to (0, -0.7) the ICR passes
+    """docs/theory.md §2 and paper Fig. 10: from ICR (0, +0.7) to (0, -0.7) the ICR passes
     through infinity with every wheel parallel, and never enters the rover strip
     |y| < 0.6 m."""
     records = [r for r in runs[("ackermann", "sm")].records if 20.0 <= r.t < 40.0]
@@ -83,7 +83,7 @@ def test_ackermann_crosses_infinity_with_parallel_wheels(runs):
 
 
 def test_paper_saturation_variant_is_selectable_and_worse_in_ackermann(ackermann_file, runs):
-    """MATH.md §4, the measured pitfall: the paper's scale-after-integrating rule
+    """docs/theory.md §4, the measured pitfall: the paper's scale-after-integrating rule
     lets the planned angles outrun the ramped drives in Ackermann mode (clipped
     commands, RMSE peaks); the polygon variant (default) does not."""
     paper = _run(ackermann_file, "sm", saturation="paper").summary
@@ -93,7 +93,7 @@ def test_paper_saturation_variant_is_selectable_and_worse_in_ackermann(ackermann
 
 
 def test_arrivals_and_lower_bounds(runs):
-    """MATH.md §11: no arrival is faster than the rest-to-rest lower bound of a
+    """docs/theory.md §11: no arrival is faster than the rest-to-rest lower bound of a
     transition that starts from rest, and every event gets an entry."""
     for (sequence, _ctrl), result in runs.items():
         arrivals = result.summary["arrivals"]

@@ -2,7 +2,7 @@
 
 ss must steer within both steering limits per wheel, never roll a wheel while any
 wheel steers, ramp its drives within the drive block's limits, and take each wheel's
-own time-optimal time (MATH.md §11) for the steering itself. These are checked on the
+own time-optimal time (docs/theory.md §11) for the steering itself. These are checked on the
 plant's true state in the records, on the shipped rover and on 4- and 8-wheel rovers,
 with sensor noise as well.
 """
@@ -99,7 +99,7 @@ def test_ss_limits_and_no_rolling_while_steering(rover_index: int, name: str) ->
 @pytest.mark.parametrize(("rover_index", "name"), CASES)
 def test_ss_steers_each_wheel_in_its_own_optimal_time(rover_index: int, name: str) -> None:
     """From the first period without drive to the last period of steering, every
-    transition takes the per-wheel bound (MATH.md §11) rounded up to whole periods,
+    transition takes the per-wheel bound (docs/theory.md §11) rounded up to whole periods,
     plus at most two periods; and ends on target (well within 0.5°)."""
     rover, seq, result = _run(_rovers()[rover_index], name)
     T = rover.controller.T

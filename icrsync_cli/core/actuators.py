@@ -208,7 +208,7 @@ def ramp_command(
 ) -> np.ndarray:
     """Speed command that covers ``delta_s`` in one period under the ramp (eq. 9).
 
-    Either sign, as worked out in MATH.md §6::
+    Either sign, as worked out in docs/theory.md §6::
 
         sigma   = sign(Δs - ω_n T)   (+1 when zero)
         rad     = T² - 2 (Δs - ω_n T) / (sigma A_max)
@@ -277,7 +277,7 @@ def ramp_reachable(
 
 
 def rest_to_rest_time(delta_s: np.ndarray, limits: SteeringLimits) -> float:
-    """Lower bound on the time of any transition (MATH.md §11).
+    """Lower bound on the time of any transition (docs/theory.md §11).
 
     A wheel moving ``|Δs|`` from rest to rest needs ``2 sqrt(|Δs| / A)`` if
     ``|Δs| <= Ω² / A``, else ``|Δs| / Ω + Ω / A``. The largest over the wheels bounds

@@ -4,7 +4,7 @@ The pure part of ``icrsync analyze`` (docs: README, "Analysing a ROS 2 bag"). In
 what a bag gives: irregular samples of every wheel's steering angle and, where the
 robot reports it, its rate, with gaps. Output is the same quantities a simulated run
 logs: the angles on a regular grid, the ICR fitted to them (``kinematics.fit_icr_rmse``,
-MATH.md §9) and the steering RMSE, with the summary keys of ``run`` that need no
+docs/theory.md §9) and the steering RMSE, with the summary keys of ``run`` that need no
 controller.
 
 Arrays have the wheels on their last axis, in the rover file's wheel order.

@@ -58,7 +58,7 @@ def true_state(
     """The chart state that explains the true wheel state under the filter's model.
 
     ``q`` is the ICR fitted to the true angles less the angle offset, ``q̇`` the
-    least-squares velocity of the true rates less the rate offset (MATH.md §9).
+    least-squares velocity of the true rates less the rate offset (docs/theory.md §9).
 
     Parameters
     ----------

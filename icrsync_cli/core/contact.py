@@ -1,4 +1,4 @@
-"""Quasi-static slip contact MODEL and ICR drive-speed kinematics (MATH.md §8, §10).
+"""Quasi-static slip contact MODEL and ICR drive-speed kinematics (docs/theory.md §8, §10).
 
 .. important::
    This module is a **model** that stands in for the paper's hardware
@@ -7,12 +7,12 @@
    (its Table III) on the ExoMars breadboard in a sand testbed. A kinematic
    simulator can only produce comparable quantities through a contact model.
    Every force, slip and drive effort computed here is the output of the linear
-   quasi-static slip model of MATH.md §10, and must be labelled as model output
+   quasi-static slip model of docs/theory.md §10, and must be labelled as model output
    wherever it is reported. The paper's measured numbers (26% lower mean lateral
    force, 16.04% lower drive current for SM in point turn) are not results of
    this model.
 
-The model (MATH.md §10), for wheels ``i = 1..N`` at body-frame positions
+The model (docs/theory.md §10), for wheels ``i = 1..N`` at body-frame positions
 ``w_i = (wx_i, wy_i)``, steering angles ``s_i`` and drive (rolling) speeds ``u_i``:
 
 - heading ``h_i = (cos s_i, sin s_i)`` and ``h⊥_i = (-sin s_i, cos s_i)``;
@@ -82,7 +82,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class ContactResult:
-    """Output of the quasi-static slip contact MODEL (MATH.md §10), not a measurement.
+    """Output of the quasi-static slip contact MODEL (docs/theory.md §10), not a measurement.
 
     All arrays are read-only float arrays. ``N`` is the number of wheels.
 
@@ -97,7 +97,7 @@ class ContactResult:
     lateral : numpy.ndarray, shape (N,)
         Signed lateral force, N: the component ``F_i · h⊥_i = -C_lat e_i · h⊥_i``
         of the ground force on wheel i along ``h⊥_i = (-sin s_i, cos s_i)``.
-        MATH.md §10's "lateral force" is ``abs(lateral)``.
+        docs/theory.md §10's "lateral force" is ``abs(lateral)``.
     longitudinal : numpy.ndarray, shape (N,)
         Signed longitudinal force, N: the component ``F_i · h_i = -C_long e_i · h_i``
         of the ground force on wheel i along the heading ``h_i = (cos s_i, sin s_i)``.
@@ -142,7 +142,7 @@ def _check_vector(values, size: int, name: str) -> np.ndarray:
 
 
 def wheel_contact_velocity(positions, twist) -> np.ndarray:
-    """Velocity of every wheel's contact point under a rigid body twist (MATH.md §10).
+    """Velocity of every wheel's contact point under a rigid body twist (docs/theory.md §10).
 
     ``c_i = (v_x - omega_z wy_i, v_y + omega_z wx_i)``.
 
@@ -164,14 +164,14 @@ def wheel_contact_velocity(positions, twist) -> np.ndarray:
 
 
 def twist_from_icr(n, k: float) -> np.ndarray:
-    """Body twist of a rover turning about the ICR ``n`` with scale ``k`` (MATH.md §8).
+    """Body twist of a rover turning about the ICR ``n`` with scale ``k`` (docs/theory.md §8).
 
     ``(v_x, v_y, omega_z) = k (n_y, -n_x, n_z)``.
 
     Parameters
     ----------
     n : array_like, shape (3,)
-        ICR as a homogeneous 3-vector ``(n_x, n_y, n_z)`` (MATH.md §1; unit length
+        ICR as a homogeneous 3-vector ``(n_x, n_y, n_z)`` (docs/theory.md §1; unit length
         not required), body frame. A finite ICR ``(x, y)`` is ``∝ (x, y, 1)``.
     k : float
         Scale, e.g. from :func:`icr_scale`; units such that ``k n`` is in
@@ -188,11 +188,11 @@ def twist_from_icr(n, k: float) -> np.ndarray:
 
 
 def drive_speeds_from_icr(positions, steering_angles, n, k: float) -> np.ndarray:
-    """Drive (rolling) speed of every wheel for the ICR ``n`` and scale ``k`` (MATH.md §8).
+    """Drive (rolling) speed of every wheel for the ICR ``n`` and scale ``k`` (docs/theory.md §8).
 
     ``c_i = k (n_y - n_z wy_i, n_z wx_i - n_x)`` and ``u_i = c_i · (cos s_i, sin s_i)``.
-    If the steering angles agree with ``n`` (MATH.md §1) the contact-point velocity
-    is parallel to the heading and the slip of MATH.md §10 is zero; otherwise this
+    If the steering angles agree with ``n`` (docs/theory.md §1) the contact-point velocity
+    is parallel to the heading and the slip of docs/theory.md §10 is zero; otherwise this
     is the projection of the ideal contact velocity onto the actual heading.
 
     Parameters
@@ -203,7 +203,7 @@ def drive_speeds_from_icr(positions, steering_angles, n, k: float) -> np.ndarray
         Steering angles ``s_i``, rad, body frame (0 = straight ahead, positive to
         the left).
     n : array_like, shape (3,)
-        ICR as a homogeneous 3-vector (MATH.md §1), body frame.
+        ICR as a homogeneous 3-vector (docs/theory.md §1), body frame.
     k : float
         Scale, from :func:`icr_scale`.
 
@@ -225,7 +225,7 @@ def _drive_speeds(p: np.ndarray, s: np.ndarray, nx: float, ny: float, nz: float,
 
 
 def icr_scale(n, speed: float, mode: str) -> float:
-    """Scale ``k`` that turns an ICR direction ``n`` into a twist (MATH.md §8).
+    """Scale ``k`` that turns an ICR direction ``n`` into a twist (docs/theory.md §8).
 
     The result makes ``k n`` independent of the sign and length of ``n`` (``n``,
     ``-n`` and ``2 n`` are the same ICR), so ``twist_from_icr(n, icr_scale(n, ...))``
@@ -246,7 +246,7 @@ def icr_scale(n, speed: float, mode: str) -> float:
     Parameters
     ----------
     n : array_like, shape (3,)
-        ICR as a homogeneous 3-vector (MATH.md §1), body frame; nonzero.
+        ICR as a homogeneous 3-vector (docs/theory.md §1), body frame; nonzero.
     speed : float
         m/s (Ackermann) or rad/s (point turn), signed.
     mode : str
@@ -297,7 +297,7 @@ def _icr_scale(nv: np.ndarray, speed: float, mode: str) -> float:
 
 
 def solve_contact(positions, steering_angles, drive_speeds, params: ContactParams) -> ContactResult:
-    """Quasi-static body twist and wheel forces of the slip contact MODEL (MATH.md §10).
+    """Quasi-static body twist and wheel forces of the slip contact MODEL (docs/theory.md §10).
 
     Solves ``Σ F_i = 0`` and ``Σ w_i × F_i = 0`` for the body twist ``ξ``; since
     ``F_i`` is linear in ``ξ`` this is the 3×3 system ``A ξ = b`` of the module
@@ -450,8 +450,8 @@ def _sinc(x: float) -> float:
 def integrate_pose(pose, twist, T: float) -> np.ndarray:
     """Exact odometry step for a body twist held constant over ``T``.
 
-    MATH.md has no odometry section; this is the standard SE(2) exponential, for
-    integrating the twist of MATH.md §8 (commanded) or §10 (model) into a pose.
+    docs/theory.md has no odometry section; this is the standard SE(2) exponential, for
+    integrating the twist of docs/theory.md §8 (commanded) or §10 (model) into a pose.
 
     The body moves on a circular arc (straight line if ``omega_z = 0``):
     ``yaw' = yaw + omega_z T`` and the world displacement is

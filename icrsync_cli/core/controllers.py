@@ -90,12 +90,12 @@ class Command:
     angle : (N,) ndarray
         Planned steering angles at the end of the period, rad; NaN where none.
     icr : (3,) ndarray
-        The ICR the drive speeds are synchronized to (MATH.md §8).
+        The ICR the drive speeds are synchronized to (docs/theory.md §8).
     plan : ChartState or None
         The planned ICR state at the end of the period (SM only).
     infeasible : bool
         True when no ICR acceleration met every limit and the least-violating one
-        was taken (MATH.md §4).
+        was taken (docs/theory.md §4).
     active : (N,) ndarray of bool or None
         Wheels the controller still uses; None means all.
     estimate : ChartState or None
@@ -150,7 +150,7 @@ class Controller(Protocol):
 
 
 # ---------------------------------------------------------------------------
-# Feasible ICR accelerations (MATH.md §4)
+# Feasible ICR accelerations (docs/theory.md §4)
 # ---------------------------------------------------------------------------
 
 
@@ -159,7 +159,7 @@ def accel_interval_along(
 ) -> tuple[float, float]:
     """The interval ``[lo, hi]`` of ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max``.
 
-    The corrected eq. 5-6 (MATH.md §4), both ends: each wheel allows an interval of
+    The corrected eq. 5-6 (docs/theory.md §4), both ends: each wheel allows an interval of
     ``alpha``, and the feasible set is their intersection with ``alpha >= 0``. The
     lower end matters when ``g`` alone exceeds the limit on a wheel that the
     acceleration along ``d`` can bring back: less than ``lo`` breaks that wheel's
@@ -219,7 +219,7 @@ def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: 
 def paper_saturation(
     J: np.ndarray, g: np.ndarray, a_des: np.ndarray, A_max: float
 ) -> tuple[np.ndarray, bool]:
-    """The paper's saturation rule (§II-A, eq. 5-6 corrected, MATH.md §4).
+    """The paper's saturation rule (§II-A, eq. 5-6 corrected, docs/theory.md §4).
 
     The desired ICR acceleration keeps its direction ``d``, and its magnitude is
     clamped into :func:`accel_interval_along`: never above the upper end, and never
@@ -379,7 +379,7 @@ def _inside_polygon(
     """Whether ``project_to_polygon`` would return ``a`` itself for SM's polygon.
 
     The polygon is ``G = [J; -J; T J1; -T J1]``, ``h = [A - g; A + g; Om - J1v;
-    Om + J1v]`` (MATH.md §4). The rows are tested as ``project_to_polygon``'s raw
+    Om + J1v]`` (docs/theory.md §4). The rows are tested as ``project_to_polygon``'s raw
     shortcut tests them, wheel by wheel, without building ``G`` and ``h``; False
     means "not shown", and the caller then projects.
     """
@@ -476,11 +476,11 @@ class SMOptions:
     saturation : str
         ``"polygon"`` (default): project the desired ICR acceleration onto the
         polygon of accelerations that meet both the acceleration limit and the
-        next-step speed limit (MATH.md §4). ``"paper"``: the paper's rule, the
+        next-step speed limit (docs/theory.md §4). ``"paper"``: the paper's rule, the
         largest acceleration along the field direction (eq. 5-6), then scale the
         velocity after integrating (§II-A).
     margin : float
-        Fraction of both limits held in reserve (MATH.md §4 suggests 10%).
+        Fraction of both limits held in reserve (docs/theory.md §4 suggests 10%).
     braking : float
         Fraction of the (reduced) acceleration limit planned for braking onto the
         target (polygon variant only); the rest absorbs the ``g`` term.
@@ -533,7 +533,7 @@ def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndar
     """Speed commands that bring deactivated drives back to their planned angles, rad/s.
 
     ``sign(Δ) min(Omega_max, sqrt(2 braking A_max |Δ|))`` for ``Δ`` (N,) rad: the
-    braking speed of MATH.md §7, so a drive far behind (a slow unit that recovered)
+    braking speed of docs/theory.md §7, so a drive far behind (a slow unit that recovered)
     arrives without the overshoot eq. 9 would give it.
     """
     return np.sign(delta) * np.minimum(
@@ -551,7 +551,7 @@ class SynchronizedController:
     """The paper's synchronized method (SM): §II-A to §II-D.
 
     Each period: potential field (eq. 7, point-turn only) → nested P-controller
-    (eq. 8) → saturation to the feasible ICR accelerations (eq. 4-6, MATH.md §4) →
+    (eq. 8) → saturation to the feasible ICR accelerations (eq. 4-6, docs/theory.md §4) →
     bilinear integration → planned angles (eq. 1-2) → ramp commands (eq. 9).
 
     The ICR state fed back is the controller's own plan until an estimator is
@@ -720,7 +720,7 @@ class SynchronizedController:
     def _acceleration(
         self, state: ChartState, path=None, all_active: bool | None = None
     ) -> tuple[np.ndarray, bool]:
-        """The ICR acceleration of this period (eq. 4-8, MATH.md §4), and infeasible.
+        """The ICR acceleration of this period (eq. 4-8, docs/theory.md §4), and infeasible.
 
         ``path`` is ``_path_terms`` at ``state`` when the caller already has it, and
         ``all_active`` is ``self.active.all()``.
@@ -759,7 +759,7 @@ class SynchronizedController:
             if grad is not None:
                 grad = tuple(c[:, active] if c.shape[1] > 1 else c for c in grad)
         # The speed limit binds at the *next* ICR position: J changes along the path,
-        # and evaluating it here lets the wheel rates outrun Omega_max (MATH.md §4).
+        # and evaluating it here lets the wheel rates outrun Omega_max (docs/theory.md §4).
         # That is the last row of the path terms. (The products with J stay matrix
         # products: BLAS rounds them differently from written-out sums, and the
         # closed loop through the EKF amplifies any rounding difference.)
@@ -770,7 +770,7 @@ class SynchronizedController:
         # leaves the field's path toward a frontier.
         # Each wheel must also be able to stop on its target angle: cap its implied
         # rate at the braking speed sqrt(2 A |Δs|), as a ramped drive's own trapezoid
-        # does (MATH.md §7), so the P-controller's tail does not overshoot.
+        # does (docs/theory.md §7), so the P-controller's tail does not overshoot.
         # "Remaining" is the angle each wheel still turns along the straight chart
         # path to the target (its total variation), not the plain difference: a
         # wheel that must swing out and back would otherwise stall the whole ICR.
@@ -834,12 +834,12 @@ class SynchronizedController:
 
 
 # ---------------------------------------------------------------------------
-# The naive method (eq. 15, MATH.md §7)
+# The naive method (eq. 15, docs/theory.md §7)
 # ---------------------------------------------------------------------------
 
 
 class NaiveController:
-    """The paper's naive method (NM), eq. 15, with the braking cap of MATH.md §7.
+    """The paper's naive method (NM), eq. 15, with the braking cap of docs/theory.md §7.
 
     ``omega_c,i = Omega_max Δs_i / max_j |Δs_j|``, each capped at its braking speed
     ``sqrt(2 A_max |Δs_i|)``. ``Δs`` is the plain difference to the target angles
@@ -893,7 +893,7 @@ class NaiveController:
 
 
 def closed_loop_poles(kv: float, ka: float, T: float) -> dict:
-    """Poles of the nested P-controller without saturation (eq. 8, MATH.md §5).
+    """Poles of the nested P-controller without saturation (eq. 8, docs/theory.md §5).
 
     ``G(z) = Kv Ka T²(z+1) / (2z² + (Kv Ka T² - 4 + 2 Ka T) z + Ka (Kv T² - 2T) + 2)``.
 

@@ -136,7 +136,7 @@ class DriveObserver:
 
 
 # ---------------------------------------------------------------------------
-# The ICR extended Kalman filter (paper §III, MATH.md §3 and §9)
+# The ICR extended Kalman filter (paper §III, docs/theory.md §3 and §9)
 # ---------------------------------------------------------------------------
 
 
@@ -146,7 +146,7 @@ VARIANCE_FLOOR = (1e-6) ** 2
 
 #: Default white-acceleration standard deviation of the ICR, per chart.
 #: The synchronized controller keeps every wheel under ``A_max`` (0.0302 rad/s² on
-#: the ExoMars breadboard, MATH.md §12); with ``|J_i|`` of order 1 (rad/rad on the
+#: the ExoMars breadboard, docs/theory.md §12); with ``|J_i|`` of order 1 (rad/rad on the
 #: unisphere equator, ~1/0.9 rad/m for a point-turn ICR near the rover centre) the
 #: ICR's own acceleration is of the same order. The filter's process noise stands
 #: for the controller-plan error, not for the whole acceleration, so a value a little
@@ -355,7 +355,7 @@ class IcrEKF:
     (unisphere), ``q̇`` per s. Measurement ``z = [s, ṡ]`` (eq. 11), shape (2N,): the
     steering angles (rad) and rates (rad/s) of all wheels, with the model
     ``h(x) = [s(q), J(q) q̇]`` (eq. 1-3) and Jacobian ``H = [[J, 0], [M, J]]`` (eq. 12),
-    row i of ``M`` being ``∇²s_i(q) q̇`` (MATH.md §3).
+    row i of ``M`` being ``∇²s_i(q) q̇`` (docs/theory.md §3).
 
     The update is written in information form, so only 4×4 systems are solved
     whatever ``N``; the gain ``K = P⁺ Hᵀ R⁻¹`` equals the textbook ``P Hᵀ S⁻¹`` and the
@@ -512,9 +512,9 @@ class IcrEKF:
     def _model(self, x: np.ndarray):
         """``Z = W - iU``, predicted rates and ``H`` (2N, 4) at ``x``.
 
-        With ``Z_i = W_i - i U_i`` (MATH.md §1) the angle is ``s_i = arg Z_i``, so
+        With ``Z_i = W_i - i U_i`` (docs/theory.md §1) the angle is ``s_i = arg Z_i``, so
         ``∇s = Im(∇Z / Z)`` and ``∂(J·v)/∂q = Im((∇²Z v) / Z - ∇Z (∇Z·v) / Z²)``: the
-        formulas of MATH.md §3 in half the array operations.
+        formulas of docs/theory.md §3 in half the array operations.
         """
         N = self.N
         q0, q1, v0, v1 = (float(c) for c in x)
@@ -530,7 +530,7 @@ class IcrEKF:
             Hc[N:, 0] = Dc * mL  # conj(G)
             Hc[N:, 1] = mL
             return Z, Dc.imag, Hc.view(np.float64)
-        # Z = -i sp e^{iθ} - cp b, b = wy - i wx (MATH.md §2 unisphere)
+        # Z = -i sp e^{iθ} - cp b, b = wy - i wx (docs/theory.md §2 unisphere)
         H = np.zeros((2 * N, 4))
         sp, cp = math.sin(q0), math.cos(q0)
         E = complex(math.cos(q1), math.sin(q1))
@@ -610,7 +610,7 @@ class IcrEKF:
 
         Non-finite entries of ``z`` (dropouts) and both rows of inactive wheels are not
         used, nor a wheel the predicted ICR sits on. Angle innovations are folded with
-        ``wrap_axis`` (wheel axes are lines, MATH.md §9). Afterwards ``y``, ``S``,
+        ``wrap_axis`` (wheel axes are lines, docs/theory.md §9). Afterwards ``y``, ``S``,
         ``nis = yᵀ S⁻¹ y`` and ``dof`` describe this update; with no usable row the
         state and covariance are left unchanged and ``dof`` is 0.
         """
@@ -624,7 +624,7 @@ class IcrEKF:
         y = z - np.concatenate([np.arctan2(Z.imag, Z.real), rate_pred])
         if offset is not None:
             y = y - offset
-        y[:N] = kin.wrap_axis(y[:N])  # angle innovations: axes are lines (MATH.md §9)
+        y[:N] = kin.wrap_axis(y[:N])  # angle innovations: axes are lines (docs/theory.md §9)
         ok = np.isfinite(y)
         if active is not None:
             active = np.asarray(active, dtype=bool)
@@ -666,7 +666,7 @@ class IcrEKF:
 
         1. ``kinematics.initial_icr``: the pairwise axis intersection (homogeneous
            coordinates) with the smallest angle-deviation variance;
-        2. ``kinematics.fit_icr``: Levenberg–Marquardt refinement (MATH.md §9);
+        2. ``kinematics.fit_icr``: Levenberg–Marquardt refinement (docs/theory.md §9);
         3. the chart point ``q`` (for the unisphere the representative nearest
            ``near`` when given);
         4. ``q̇`` from eq. 14 by least squares, ``lstsq(J, rates)``.

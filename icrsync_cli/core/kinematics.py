@@ -1,6 +1,6 @@
 """Steering kinematics of an N-wheel rover about one instantaneous centre of rotation.
 
-Everything here follows MATH.md §1-3 and §9. The ICR is a point of the projective
+Everything here follows docs/theory.md §1-3 and §9. The ICR is a point of the projective
 plane, held as a unit 3-vector ``n`` (``n`` and ``-n`` are the same ICR). The
 controller plans in one of two charts:
 
@@ -33,7 +33,7 @@ _SMALL = 64
 
 
 def chart_for_mode(mode: str) -> str:
-    """Return the planning chart of a driving mode (MATH.md §2)."""
+    """Return the planning chart of a driving mode (docs/theory.md §2)."""
     if mode == POINT_TURN:
         return CARTESIAN
     if mode == ACKERMANN:
@@ -96,7 +96,7 @@ def continuous_angles(
 ) -> np.ndarray:
     """The wheels' angles followed continuously along a sampled ICR path.
 
-    ``s_i = arg Z_i`` (mod pi) with ``Z_i = W_i - i U_i`` (MATH.md §1). Between two
+    ``s_i = arg Z_i`` (mod pi) with ``Z_i = W_i - i U_i`` (docs/theory.md §1). Between two
     samples ``Z_i`` runs along (nearly) a chord, which turns the axis by
     ``arg(Z_{k+1} / Z_k)`` exactly, whatever the step: no sampling is too coarse
     near a wheel, unlike unwrapping the folded angles. The first row is the
@@ -142,7 +142,7 @@ def axis_in_range(angle: np.ndarray | float, limits: SteeringLimits) -> np.ndarr
 
 
 # ---------------------------------------------------------------------------
-# The ICR as a projective point (MATH.md §1)
+# The ICR as a projective point (docs/theory.md §1)
 # ---------------------------------------------------------------------------
 
 
@@ -153,7 +153,7 @@ def icr_to_n(icr: tuple[float, float] | np.ndarray) -> np.ndarray:
     ----------
     icr : (2,) array_like
         ``(x, y)`` in metres, body frame. ``inf`` marks a point at infinity: ``(0, inf)``
-        is straight ahead (wheels at 0), ``(inf, 0)`` is sideways (MATH.md §2).
+        is straight ahead (wheels at 0), ``(inf, 0)`` is sideways (docs/theory.md §2).
 
     Returns
     -------
@@ -212,7 +212,7 @@ def vector_norm(v: np.ndarray) -> float:
 
 
 def n_from_q(q: np.ndarray, chart: str) -> np.ndarray:
-    """Unit homogeneous ICR of a chart point (MATH.md §2).
+    """Unit homogeneous ICR of a chart point (docs/theory.md §2).
 
     Parameters
     ----------
@@ -251,7 +251,7 @@ def q_from_n(n: np.ndarray, chart: str, near: np.ndarray | None = None) -> np.nd
     """Chart point of a homogeneous ICR.
 
     For the unisphere the representative nearest ``near`` is returned, among
-    ``(phi, theta + 2 pi k)`` and ``(pi - phi, theta + pi + 2 pi k)`` (MATH.md §2,
+    ``(phi, theta + 2 pi k)`` and ``(pi - phi, theta + pi + 2 pi k)`` (docs/theory.md §2,
     the equivalent-representative rule for targets). Without ``near`` the one with
     ``phi <= pi/2`` and ``theta`` in ``(-pi, pi]`` is returned.
 
@@ -304,7 +304,7 @@ def _normalise_theta(q: np.ndarray) -> np.ndarray:
 
 
 def axis_terms(positions: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``U_i = n_x - wx_i n_z`` and ``W_i = n_y - wy_i n_z`` (MATH.md §1).
+    """``U_i = n_x - wx_i n_z`` and ``W_i = n_y - wy_i n_z`` (docs/theory.md §1).
 
     Returns
     -------
@@ -342,7 +342,7 @@ def steering_angles_from_n(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 
 def _chart_terms(positions: np.ndarray, q: np.ndarray, chart: str):
-    """U, W, their gradients (N, 2) and Hessians (N, 2, 2) in a chart (MATH.md §3)."""
+    """U, W, their gradients (N, 2) and Hessians (N, 2, 2) in a chart (docs/theory.md §3)."""
     N = positions.shape[0]
     wx, wy = positions[:, 0], positions[:, 1]
     if chart == CARTESIAN:
@@ -435,7 +435,7 @@ def planned_angles(
 def chart_axis_terms(
     positions: np.ndarray, q0: float, q1: float, chart: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``U`` and ``W`` (MATH.md §1) of every wheel at the chart point ``(q0, q1)``.
+    """``U`` and ``W`` (docs/theory.md §1) of every wheel at the chart point ``(q0, q1)``.
 
     The cheap part of ``_chart_terms``, without gradients.
 
@@ -452,7 +452,7 @@ def chart_axis_terms(
 
 
 def chart_terms_batch(positions: np.ndarray, qs: np.ndarray, chart: str):
-    """``U``, ``W`` and their gradients at K chart points at once (MATH.md §1-3).
+    """``U``, ``W`` and their gradients at K chart points at once (docs/theory.md §1-3).
 
     Parameters
     ----------
@@ -500,7 +500,7 @@ def jacobian_batch(U: np.ndarray, W: np.ndarray, grad) -> tuple[np.ndarray, np.n
 
 
 def jacobian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
-    """Jacobian ``J = ds/dq`` of the steering angles (eq. 3, MATH.md §3).
+    """Jacobian ``J = ds/dq`` of the steering angles (eq. 3, docs/theory.md §3).
 
     ``J_i = (U_i ∇W_i - W_i ∇U_i) / (U_i^2 + W_i^2)``.
 
@@ -523,7 +523,7 @@ def jacobian_and_second_order(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``J`` and the second-order term ``g`` (the paper's ``G(p, v)·v``, eq. 4).
 
-    ``domega_i/dt = J_i · a + g_i(q, v)`` with (MATH.md §3)
+    ``domega_i/dt = J_i · a + g_i(q, v)`` with (docs/theory.md §3)
     ``g_i = (U vᵀ∇²W v - W vᵀ∇²U v)/r2 - 2 (U Ẇ - W U̇)(U U̇ + W Ẇ)/r2²``.
 
     Parameters
@@ -577,7 +577,7 @@ def second_order(positions: np.ndarray, q: np.ndarray, qdot: np.ndarray, chart: 
 
 
 def angle_hessian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
-    """Hessian ``∇²s_i`` of every steering angle in the chart (MATH.md §3).
+    """Hessian ``∇²s_i`` of every steering angle in the chart (docs/theory.md §3).
 
     Row ``i`` of the EKF's ``M`` block (eq. 12) is ``∇²s_i · v``, and
     ``g_i = vᵀ ∇²s_i v``.
@@ -599,7 +599,7 @@ def angle_hessian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarra
 
 
 # ---------------------------------------------------------------------------
-# Reachability (MATH.md §1: forbidden points and frontiers)
+# Reachability (docs/theory.md §1: forbidden points and frontiers)
 # ---------------------------------------------------------------------------
 
 
@@ -692,7 +692,7 @@ def target_candidates(n: np.ndarray, chart: str, q0: np.ndarray) -> list[np.ndar
     """The chart points of a target ICR a transition from ``q0`` may head for.
 
     Cartesian: the one point. Unisphere: the representative of ``n`` and of ``-n``
-    nearest ``q0`` (MATH.md §2), nearest first (``q_from_n``'s on a tie). They end
+    nearest ``q0`` (docs/theory.md §2), nearest first (``q_from_n``'s on a tie). They end
     at the same wheel axes, but each leaves a frontier on its own side.
 
     Returns
@@ -861,7 +861,7 @@ def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray)
 
 
 # ---------------------------------------------------------------------------
-# The ICR that best fits a set of angles, and the steering RMSE (MATH.md §9)
+# The ICR that best fits a set of angles, and the steering RMSE (docs/theory.md §9)
 # ---------------------------------------------------------------------------
 
 
@@ -905,7 +905,7 @@ def _tangent_pair(nx: float, ny: float, nz: float):
 
 
 def axis_intersections(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Homogeneous intersections of every pair of wheel axes (MATH.md §9, step 1).
+    """Homogeneous intersections of every pair of wheel axes (docs/theory.md §9, step 1).
 
     Axis i is the line ``l_i = (wx_i, wy_i, 1) × (-sin s_i, cos s_i, 0)``; the pair
     (i, j) meets at ``l_i × l_j``. Identical axes give no point and are skipped.
@@ -957,7 +957,7 @@ def initial_icr(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 
 def _wrapped_residual(Z: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """``wrap(s_i(n) - s_i)`` from ``Z_i = W_i - i U_i`` (MATH.md §1 and §9).
+    """``wrap(s_i(n) - s_i)`` from ``Z_i = W_i - i U_i`` (docs/theory.md §1 and §9).
 
     ``arg Z`` is the steering angle up to a multiple of pi, which the wrap removes.
     """
@@ -1027,7 +1027,7 @@ def fit_icr(
     iterations: int = 20,
     tol: float = 1e-12,
 ) -> np.ndarray:
-    """The ICR that best explains a set of steering angles (MATH.md §9).
+    """The ICR that best explains a set of steering angles (docs/theory.md §9).
 
     Minimises ``Σ_i wrap(s_i(n) - s_i)²`` by Levenberg-Marquardt on the sphere, with
     steps in the tangent plane at the current ``n`` (a gnomonic chart, so the
@@ -1133,7 +1133,7 @@ def fit_icr_rmse(
     iterations: int = 20,
     tol: float = 1e-12,
 ) -> tuple[np.ndarray, float]:
-    """A fast ``fit_icr`` and the steering RMSE at the fitted ICR (MATH.md §9).
+    """A fast ``fit_icr`` and the steering RMSE at the fitted ICR (docs/theory.md §9).
 
     The same Levenberg-Marquardt iteration, several times cheaper: the residuals and
     tangent-plane derivatives come from ``Z_i = W_i - i U_i`` (see ``_fit``), the 2×2
@@ -1156,7 +1156,7 @@ def fit_icr_rmse(
 
 
 def steering_rmse(positions: np.ndarray, angles: np.ndarray, n: np.ndarray) -> float:
-    """Steering RMSE of ``angles`` against the ICR ``n`` (MATH.md §9, paper Fig. 9).
+    """Steering RMSE of ``angles`` against the ICR ``n`` (docs/theory.md §9, paper Fig. 9).
 
     ``sqrt(mean_i wrap(s_i(n) - s_i)²)``, rad.
     """

@@ -24,7 +24,7 @@ ARRIVAL_RATE = 0.005
 def true_fit(
     positions: np.ndarray, angle: np.ndarray, active: np.ndarray, n0: np.ndarray
 ) -> tuple[np.ndarray, float]:
-    """ICR fitted to the true angles of the active wheels, and their RMSE (MATH.md §9).
+    """ICR fitted to the true angles of the active wheels, and their RMSE (docs/theory.md §9).
 
     Parameters
     ----------
@@ -177,7 +177,7 @@ def add_drive(
 
 
 def commanded_centre_speed(k: float, n: np.ndarray) -> float:
-    """Speed of the rover centre about the ICR ``n`` at scale ``k`` (MATH.md §8), m/s.
+    """Speed of the rover centre about the ICR ``n`` at scale ``k`` (docs/theory.md §8), m/s.
 
     The body twist is ``k (n_y, -n_x, n_z)``, so the centre moves at
     ``|k| |(n_x, n_y)|``: the event's speed in Ackermann mode, the yaw rate times the

@@ -56,7 +56,7 @@ class SteeringLimits:
 
 @dataclass(frozen=True)
 class ControllerGains:
-    """Sample rate and gains of the nested P-controller (paper eq. 7-8, MATH.md §5).
+    """Sample rate and gains of the nested P-controller (paper eq. 7-8, docs/theory.md §5).
 
     The defaults place both closed-loop poles of eq. 8 on the real axis inside the
     unit circle at 5 Hz (z = 0.743 and 0.377), so the approach does not overshoot.
@@ -97,7 +97,7 @@ class SensorNoise:
 
 @dataclass(frozen=True)
 class ContactParams:
-    """Quasi-static slip contact model parameters (MATH.md §10).
+    """Quasi-static slip contact model parameters (docs/theory.md §10).
 
     Attributes
     ----------

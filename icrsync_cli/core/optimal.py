@@ -1,4 +1,4 @@
-"""A time-optimal synchronized steering controller, ``to`` (issue 8, MATH.md §11).
+"""A time-optimal synchronized steering controller, ``to`` (issue 8, docs/theory.md §11).
 
 The paper's SM keeps the wheels on one ICR but is slower than NM, and its conclusion
 leaves the time-optimal synchronized transition open. This module closes it in two
@@ -6,23 +6,23 @@ layers:
 
 * **Timing law (TOPP).** Along a fixed ICR path ``q(λ)``, ``λ ∈ [0, 1]``, wheel ``i``
   turns at ``omega_i = s_i'(λ) λ̇`` and accelerates at
-  ``s_i''(λ) λ̇² + s_i'(λ) λ̈`` (MATH.md §11). Both limits are linear in
+  ``s_i''(λ) λ̇² + s_i'(λ) λ̈`` (docs/theory.md §11). Both limits are linear in
   ``(x, u) = (λ̇², λ̈)``, so the fastest timing law follows from a backward pass of
   controllable sets and a greedy forward pass over a grid (TOPP-RA), with ``u``
   constant on each segment so that ``x_{k+1} = x_k + 2 u_k Δλ_k`` is exact
   constant-acceleration kinematics. :func:`time_optimal_profile`.
-* **Path.** The straight path in the mode's chart (MATH.md §2) and a cubic Bézier
+* **Path.** The straight path in the mode's chart (docs/theory.md §2) and a cubic Bézier
   whose free control points are chosen by Nelder–Mead to minimise the TOPP time;
   from a moving start also "brake, then go": stop along the current ICR velocity,
   then the best rest-to-rest path. Every path must keep every wheel in range, away
-  from its frontier ``W_i = 0`` (MATH.md §1) and the ICR away from every wheel.
+  from its frontier ``W_i = 0`` (docs/theory.md §1) and the ICR away from every wheel.
   :func:`plan_transition`.
 
 :class:`TimeOptimalController` replans on every event from the current planned ICR
 state (position and velocity, so a transition interrupted by a new event continues
 without a jump in wheel rates) and tracks the plan exactly as SM does: the planned
 angles one period ahead (eq. 1-2) become speed commands through eq. 9 from a
-``DriveObserver`` (MATH.md §6). Both limits keep a margin (``TOOptions``), and
+``DriveObserver`` (docs/theory.md §6). Both limits keep a margin (``TOOptions``), and
 every plan is checked sampled at the controller period: steps within
 ``Omega_max T`` and second differences within ``A_max T²``.
 
@@ -66,7 +66,7 @@ _SET_TOL = 1e-12
 
 
 # ---------------------------------------------------------------------------
-# Timing law along a fixed path (MATH.md §11)
+# Timing law along a fixed path (docs/theory.md §11)
 # ---------------------------------------------------------------------------
 
 
@@ -220,7 +220,7 @@ def time_optimal_profile(
 ) -> Profile:
     """Fastest timing law ``λ(t)`` along a fixed path under rate and acceleration limits.
 
-    The TOPP of MATH.md §11 solved by reachability analysis (TOPP-RA). With
+    The TOPP of docs/theory.md §11 solved by reachability analysis (TOPP-RA). With
     ``x = λ̇²`` and ``u = λ̈``, ``u_k`` constant on segment ``k`` so that
     ``x_{k+1} = x_k + 2 u_k Δλ_k``, every wheel must satisfy
 
@@ -376,13 +376,13 @@ def time_optimal_profile(
 
 
 # ---------------------------------------------------------------------------
-# Paths in the chart (MATH.md §2)
+# Paths in the chart (docs/theory.md §2)
 # ---------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class BezierPath:
-    """A cubic Bézier curve ``q(λ)``, ``λ ∈ [0, 1]``, in a chart (MATH.md §2).
+    """A cubic Bézier curve ``q(λ)``, ``λ ∈ [0, 1]``, in a chart (docs/theory.md §2).
 
     Attributes
     ----------
@@ -429,7 +429,7 @@ def straight_path(q0: np.ndarray, q1: np.ndarray) -> BezierPath:
     ----------
     q0, q1 : (2,) array_like
         Start and end chart points. For the unisphere, ``q1`` should be the target's
-        representative nearest ``q0`` (:func:`target_point`, MATH.md §2).
+        representative nearest ``q0`` (:func:`target_point`, docs/theory.md §2).
 
     Returns
     -------
@@ -443,13 +443,13 @@ def straight_path(q0: np.ndarray, q1: np.ndarray) -> BezierPath:
 
 
 def target_point(n: np.ndarray, chart: str, q0: np.ndarray) -> np.ndarray:
-    """Chart point of the target ICR ``n`` nearest the start ``q0`` (MATH.md §2)."""
+    """Chart point of the target ICR ``n`` nearest the start ``q0`` (docs/theory.md §2)."""
     return kin.q_from_n(n, chart, near=q0)
 
 
 @dataclass(frozen=True)
 class PathSamples:
-    """Steering angles and their path derivatives along a path (MATH.md §3).
+    """Steering angles and their path derivatives along a path (docs/theory.md §3).
 
     Attributes
     ----------
@@ -462,7 +462,7 @@ class PathSamples:
         ``d²s_i/dλ² = q'ᵀ ∇²s_i q' + J_i q''`` (eq. 3-4 with ``v = q'``,
         ``a = q''``), rad.
     U, W : (M, N) ndarray
-        The axis terms of MATH.md §1 with the chart's unit ``n``.
+        The axis terms of docs/theory.md §1 with the chart's unit ``n``.
     nz : (M,) ndarray
         ``n_z`` of the chart's ``n`` (1 for cartesian).
     """
@@ -482,7 +482,7 @@ def angle_derivatives(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Steering angles and their derivatives along a chart curve, vectorised.
 
-    MATH.md §3 with ``v = dq`` and ``a = ddq``: ``s' = J v`` and
+    docs/theory.md §3 with ``v = dq`` and ``a = ddq``: ``s' = J v`` and
     ``s'' = J a + g(q, v)``, ``g_i = (U vᵀ∇²W v - W vᵀ∇²U v)/r2
     - 2 (U Ẇ - W U̇)(U U̇ + W Ẇ)/r2²``.
 
@@ -563,7 +563,7 @@ def path_problem(
     pole_margin: float = 0.05,
     reference: np.ndarray | None = None,
 ) -> str | None:
-    """Why a sampled path is not allowed, or ``None`` (MATH.md §1-2).
+    """Why a sampled path is not allowed, or ``None`` (docs/theory.md §1-2).
 
     A path is refused when, at any sample,
 
@@ -1242,7 +1242,7 @@ def plan_transition(
     q0, qdot0 : (2,) array_like
         Current planned ICR chart point and velocity.
     q1 : (2,) array_like
-        Target chart point (the representative nearest ``q0``, MATH.md §2).
+        Target chart point (the representative nearest ``q0``, docs/theory.md §2).
     options : TOOptions, optional
     period : float
         Controller period ``T``, s.
@@ -1424,12 +1424,12 @@ class TimeOptimalController:
 
     On ``reset`` and on every new target the controller plans, from its current
     planned ICR state ``(q, q̇)`` (or from :attr:`estimate` when the caller set one),
-    a path to the target's chart representative nearest ``q`` (MATH.md §2) and its
-    time-optimal timing law (MATH.md §11, :func:`plan_transition`), with
+    a path to the target's chart representative nearest ``q`` (docs/theory.md §2) and its
+    time-optimal timing law (docs/theory.md §11, :func:`plan_transition`), with
     ``TOOptions.rate_margin`` and ``accel_margin`` held in reserve. Every period it
     then takes the planned chart point one period ahead, converts it to planned
     wheel angles (eq. 1-2) and turns them into speed commands with eq. 9
-    (``actuators.ramp_command``, MATH.md §6) from a ``DriveObserver`` — exactly as
+    (``actuators.ramp_command``, docs/theory.md §6) from a ``DriveObserver`` — exactly as
     SM does, so all wheels stay on the planned ICR.
 
     A new event mid-transition replans from the moving planned state, with no jump
@@ -1573,7 +1573,7 @@ class TimeOptimalController:
             rate = np.where(self.active, rate, catch_up_command(planned - angle_now, self.limits))
         self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
-        # Every period spent on a plan that breaks a limit is flagged (MATH.md §4:
+        # Every period spent on a plan that breaks a limit is flagged (docs/theory.md §4:
         # never exceed silently); a finished plan rests on its target.
         infeasible = not self.plan.feasible and self._clock <= self.plan.total_time + self.T
         if track is None:

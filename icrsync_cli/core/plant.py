@@ -308,7 +308,7 @@ def fault_effects(schedule: FaultSchedule, t: float) -> tuple[np.ndarray, np.nda
 
 @dataclass(frozen=True)
 class ContactModel:
-    """The contact model's parameters, checked once for a run (MATH.md §10)."""
+    """The contact model's parameters, checked once for a run (docs/theory.md §10)."""
 
     positions: np.ndarray
     params: ContactParams

@@ -87,7 +87,7 @@ class StepRecord:
     drive_speed : (N,) ndarray
         Drive speed command of every wheel, m/s.
     fit_n : (3,) ndarray
-        ICR fitted to the actual angles (MATH.md §9).
+        ICR fitted to the actual angles (docs/theory.md §9).
     rmse : float
         Steering RMSE of the actual angles against ``fit_n``, rad.
     saturated : bool
@@ -98,7 +98,7 @@ class StepRecord:
     events : tuple of int
         Indices of the sequence events dispatched at the start of this period.
     lateral, longitudinal : (N,) ndarray
-        Contact-MODEL wheel forces over the period, N (MATH.md §10).
+        Contact-MODEL wheel forces over the period, N (docs/theory.md §10).
     twist : (3,) ndarray
         Contact-model body twist ``(v_x, v_y, omega_z)``, m/s, m/s, rad/s.
     pose : (3,) ndarray
@@ -155,7 +155,7 @@ class RunResult:
 
 
 def event_target(event_icr: tuple[float, float], speed: float, t: float) -> Target:
-    """The controller's target for an event (homogeneous ICR, MATH.md §2)."""
+    """The controller's target for an event (homogeneous ICR, docs/theory.md §2)."""
     return Target(n=kin.icr_to_n(event_icr), speed=float(speed), t=float(t))
 
 
@@ -390,7 +390,7 @@ def _control(
 ) -> tuple[Command, np.ndarray]:
     """The controller's steering command and the drive speeds synchronized to its ICR.
 
-    The drive speeds follow the measured angles (MATH.md §8); a wheel without a
+    The drive speeds follow the measured angles (docs/theory.md §8); a wheel without a
     measurement takes the angle of the command's ICR. The speed is the event's unless
     the controller asks for its own (``Command.speed``, stop-and-steer).
     """

@@ -3,7 +3,7 @@
 The baseline of rovers that steer by stopping first (README, "Controllers"): on a new
 target the drives ramp to rest within the drive limits (``model.DriveLimits``), then
 every wheel turns alone along its own time-optimal trapezoid (rate ``Omega_max``,
-acceleration ``A_max``, MATH.md §11), and once every wheel has settled on its target
+acceleration ``A_max``, docs/theory.md §11), and once every wheel has settled on its target
 the drives ramp back up to the commanded speed. No synchronization effort is needed,
 because no wheel rolls while any wheel steers; the price is the distance the rover
 does not cover while it stands.
@@ -47,7 +47,7 @@ def landing_command(
     ``r`` the slack ``f(r) = Δ - d(ω_n, r) - r |r| / (2 A_max)`` is what remains beyond
     braking at ``A_max`` from ``r``; ``f`` decreases with ``r``, and the command is the
     largest ``r`` with ``f(r) >= 0`` (found by bisection), else the strongest brake.
-    That is the time-optimal trapezoid of MATH.md §11 in whole periods: full
+    That is the time-optimal trapezoid of docs/theory.md §11 in whole periods: full
     acceleration, cruise at ``Ω_max``, and a brake that lands on the target.
 
     Parameters

@@ -110,7 +110,7 @@ def run_table(summary: dict) -> str:
         rows.append(("interrupted", "yes: the log holds every completed period"))
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
-    lines.append("* contact model output (MATH.md §10), not a hardware measurement")
+    lines.append("* contact model output (docs/theory.md §10), not a hardware measurement")
     return "\n".join(lines)
 
 
@@ -243,7 +243,7 @@ def comparison_table(cells: list[dict]) -> str:
     return _table(
         head,
         rows,
-        "* contact model output (MATH.md §10), not a hardware measurement; "
+        "* contact model output (docs/theory.md §10), not a hardware measurement; "
         "± is the standard deviation over repeats; arrival/bound over the timed events "
         f"(short: bound < {MIN_TIMED_TRANSITION_S:g} s, not timed); T*: the minimum-time "
         "synchronized transition from rest (docs/optimum.md); dist. lost: the rover "

@@ -61,7 +61,7 @@ def build(ctx) -> str:
     return (
         "Seed 0, no sensor noise, the shipped rover (`icrsync compare sm nm to`).\n\n"
         + md_table(head, rows)
-        + "\n\\* contact model (docs/theory.md, contact model), not a measurement. "
+        + "\n\\* contact model (docs/theory.md §10), not a measurement. "
         "Arrival / bound: time until every wheel is within 0.5° and slower than "
         "0.005 rad/s, over its lower bound from the wheels' state at the event (README, "
         "Arrival and its lower bound), mean over the timed events that arrived before the "
