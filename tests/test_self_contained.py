@@ -31,9 +31,10 @@ def _tracked_text_files() -> list[Path]:
 
 def test_no_file_cites_a_document_outside_the_repository():
     bad = []
+    needles = ("shared" + "/", "MATH" + ".md")  # split, so this file does not match itself
     for path in _tracked_text_files():
         for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if "shared/" in line or "MATH.md" in line:
+            if any(n in line for n in needles):
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
     assert bad == []
 
