@@ -2,7 +2,7 @@
 
 Usage::
 
-    python bench/bench.py [--quick] [--out bench/results.json]
+    python bench/bench.py [--quick] [--out runs/bench/results.json]
 
 Prints a table and writes the figures as JSON. Every figure is a median of
 ``time.perf_counter`` intervals; see bench/README.md for what each one measures.
@@ -294,7 +294,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer CLI runs and sweep runs")
     parser.add_argument(
-        "--out", type=Path, default=ROOT / "bench" / "results.json", help="JSON output file"
+        "--out",
+        type=Path,
+        # runs/ is untracked: a measurement never overwrites the committed bench/results.json.
+        default=ROOT / "runs" / "bench" / "results.json",
+        help="JSON output file [default: runs/bench/results.json]",
     )
     args = parser.parse_args(argv)
 

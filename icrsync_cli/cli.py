@@ -124,6 +124,7 @@ class _OneLineErrors(click.Group):
     """
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        args = _debug_first(sys.argv[1:] if args is None else list(args))
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, False, **extra)
         with stopping.handlers():
@@ -144,9 +145,14 @@ class _OneLineErrors(click.Group):
     def _main(self, args, prog_name, complete_var, **extra):
         try:
             rv = super().main(args, prog_name, complete_var, False, **extra)
+        except click.exceptions.NoArgsIsHelpError:
+            names = ", ".join(self.list_commands(click.Context(self)))
+            click.echo(f"icrsync: error: give a command ({names}); see icrsync --help", err=True)
+            sys.exit(EXIT_BAD_INPUT)
         except click.UsageError as err:
             where = f"{err.ctx.command_path}: " if err.ctx is not None else ""
-            click.echo(f"icrsync: error: {where}{err.format_message()}", err=True)
+            message = " ".join(err.format_message().split())  # one line, always
+            click.echo(f"icrsync: error: {where}{message}", err=True)
             sys.exit(EXIT_BAD_INPUT)
         except click.ClickException as err:
             click.echo(f"icrsync: error: {err.format_message()}", err=True)
@@ -158,6 +164,16 @@ class _OneLineErrors(click.Group):
             click.echo("icrsync: aborted", err=True)
             sys.exit(1)
         sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _debug_first(args: list[str]) -> list[str]:
+    """Move ``--debug`` to the front, so it works before or after the subcommand."""
+    head = args[: args.index("--")] if "--" in args else args
+    if "--debug" not in head:
+        return args
+    rest = list(head)
+    rest.remove("--debug")
+    return ["--debug", *rest, *args[len(head) :]]
 
 
 @click.group(cls=_OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
@@ -393,8 +409,23 @@ def _controller_options(
 ESTIMATOR_CONTROLLERS = ("sm", "to")
 
 
+def _variants(ctx, param, values):
+    """Click callback: ``sm``, ``sm:saturation=paper``, ``to:fault_detection=off``, ...
+
+    Returns ``(label, name, options)`` per controller; the label is the text as
+    given, so tables, logs and figures name the variant.
+    """
+    from .experiment import CONTROLLER_OPTIONS
+    from .inputs.variants import VariantError, parse_variant
+
+    try:
+        return tuple(parse_variant(v, CONTROLLER_OPTIONS) for v in dict.fromkeys(values))
+    except VariantError as err:
+        raise click.BadParameter(str(err)) from None
+
+
 @main.command()
-@click.argument("controllers", nargs=-1, required=True, type=click.Choice(CONTROLLER_NAMES))
+@click.argument("controllers", nargs=-1, required=True, callback=_variants)
 @click.option(
     "--sequence",
     "sequences",
@@ -464,7 +495,12 @@ def compare(
 ):
     """Run CONTROLLERS side by side and print a wider Table III.
 
-    Example: icrsync compare sm nm
+    A controller is sm, nm or to, or a variant with options, e.g.
+    sm:saturation=paper or to:fault_detection=off (comma-separated pairs).
+    Files this command wrote into --out-dir before (listed in its summary.json)
+    are removed first, so the folder holds this invocation's output only.
+
+    Example: icrsync compare sm sm:saturation=paper nm
     """
     from .experiment import NonFiniteError, RunRequest, execute, summary_json
     from .files import write_text
@@ -486,7 +522,7 @@ def compare(
     jobs = [
         (path, seq, rover, rpath, ctrl, seed + r)
         for path, seq, rover, rpath in loaded
-        for ctrl in dict.fromkeys(controllers)
+        for ctrl in controllers
         for r in range(repeats)
     ]
     bags = log_format == "ros2"
@@ -500,6 +536,8 @@ def compare(
     for path, seq, rover, rpath in loaded:
         probe = RunRequest(seq, rover, "sm", 0, {}, out_dir, _attachments(path, rpath))
         _check_budget(path, probe, max_log_bytes)
+    with _user_errors(ctx):
+        _remove_stale(out_dir)
     results: dict[tuple[str, str], list[dict]] = {}
     logs: dict[str, list[Path]] = {}
     with (
@@ -510,17 +548,26 @@ def compare(
         for path, seq, rover, rpath, ctrl, s in jobs:
             if stop():
                 break
+            label, name, options = ctrl
             out = _compare_log(out_dir, seq.name, ctrl, s, repeats)
             out = out.with_suffix("") if bags else out
-            options = {"estimator": False} if no_estimator and ctrl in ESTIMATOR_CONTROLLERS else {}
+            if no_estimator and name in ESTIMATOR_CONTROLLERS:
+                options = {**options, "estimator": False}
             request = RunRequest(
-                seq, rover, ctrl, s, options, out, _attachments(path, rpath), log_format=log_format
+                seq,
+                rover,
+                name,
+                s,
+                options,
+                out,
+                _attachments(path, rpath),
+                log_format=log_format,
             )
             try:
                 result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
             except NonFiniteError as err:
                 _fail(f"{path}: {err}")
-            results.setdefault((seq.name, ctrl), []).append(result.summary)
+            results.setdefault((seq.name, label), []).append(result.summary)
             if s == seed:
                 logs.setdefault(seq.name, []).append(out)
             bar.update(1)
@@ -531,27 +578,69 @@ def compare(
     if per_transition:
         click.echo("")
         click.echo(transition_table(results, optimum))
+    written = [_compare_log(out_dir, seq.name, c, s, repeats) for _, seq, _, _, c, s in jobs]
+    if not no_figures and cells and not stop():
+        figures = _compare_figures(cells, {} if bags else logs, out_dir)  # figures read JSON logs
+        written += figures
+        click.echo(f"figures: {len(figures)} files in {out_dir}")
     with _user_errors(ctx):
         write_text(
             out_dir / "summary.json",
-            summary_json({"cells": cells, "runs": [s for v in results.values() for s in v]}),
+            summary_json(
+                {
+                    "cells": cells,
+                    "runs": [s for v in results.values() for s in v],
+                    "files": sorted(p.relative_to(out_dir).as_posix() for p in written),
+                }
+            ),
         )
-    if not no_figures and cells and not stop():
-        from .report.plotting import plot_comparison, plot_logs
-
-        written = plot_comparison(cells, out_dir)
-        for name, paths in logs.items() if not bags else ():  # the figures read JSON logs
-            written += plot_logs(paths, out_dir / name)
-        click.echo(f"figures: {len(written)} files in {out_dir}")
     click.echo(f"logs and summary.json: {out_dir}")
     if stop():
         click.echo("icrsync: interrupted; finished logs are complete", err=True)
         sys.exit(stop.exit_code)
 
 
-def _compare_log(out_dir: Path, name: str, ctrl: str, seed: int, repeats: int) -> Path:
+def _compare_log(out_dir: Path, name: str, ctrl, seed: int, repeats: int) -> Path:
+    from .inputs.variants import file_tag
+
     suffix = f"_seed{seed}" if repeats > 1 else ""
-    return out_dir / f"{name}_{ctrl}{suffix}.mcap"
+    return out_dir / f"{name}_{file_tag(ctrl[0])}{suffix}.mcap"
+
+
+def _compare_figures(cells, logs: dict[str, list[Path]], out_dir: Path) -> list[Path]:
+    """Draw the comparison's figures, one line on stderr per file (the slow part)."""
+    from .report.plotting import plot_comparison, plot_logs
+
+    def shown(path: Path) -> None:
+        click.echo(f"figure: {path}", err=True)
+
+    written = plot_comparison(cells, out_dir, progress=shown)
+    for name, paths in logs.items():
+        written += plot_logs(paths, out_dir / name, progress=shown)
+    return written
+
+
+def _remove_stale(out_dir: Path) -> None:
+    """Remove the files an earlier ``compare`` listed in ``out_dir/summary.json``.
+
+    Only files that summary names, inside ``out_dir``, are touched; anything else in
+    the folder is the user's.
+    """
+    summary = out_dir / "summary.json"
+    try:
+        files = json.loads(summary.read_text(encoding="utf-8")).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        return
+    root = out_dir.resolve()
+    for rel in files if isinstance(files, list) else []:
+        if not isinstance(rel, str):
+            continue
+        path = out_dir / rel
+        if root in path.resolve().parents and path.is_file() and not path.is_symlink():
+            path.unlink()
+            if path.parent != out_dir and not any(path.parent.iterdir()):
+                path.parent.rmdir()  # a per-sequence figure folder it emptied
+    summary.unlink()
 
 
 def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool, logs=True):
@@ -731,15 +820,22 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
 
 
 @main.command()
-@click.argument("kv", type=float)
-@click.argument("ka", type=float)
-@click.option("--rate-hz", type=float, default=5.0, show_default=True)
-def poles(kv, ka, rate_hz):
+@click.argument("kv", type=float, callback=_finite)
+@click.argument("ka", type=float, callback=_finite)
+@click.option("--rate-hz", type=float, default=5.0, show_default=True, callback=_finite)
+@click.option(
+    "--json",
+    "as_json",
+    is_flag=True,
+    help="Print JSON: kv, ka, T, poles [[re, im]], stable, no_overshoot.",
+)
+def poles(kv, ka, rate_hz, as_json):
     """Show the closed-loop poles of the nested P-controller for gains KV and KA.
 
     The transfer function is the paper's eq. 8 (docs/theory.md §5)."""
     from .core.controllers import closed_loop_poles
     from .inputs.config import MAX_GAIN, MAX_RATE_HZ
+    from .report.reporting import poles_table
 
     # The rover file's bounds: finite, > 0, at most MAX_GAIN and MAX_RATE_HZ.
     for name, value, hi in (
@@ -750,7 +846,7 @@ def poles(kv, ka, rate_hz):
         if not 0.0 < value <= hi:  # NaN fails too
             _fail(f"poles: {name} must be a number in (0, {hi:g}], got {value}")
     info = closed_loop_poles(kv, ka, 1.0 / rate_hz)
-    click.echo(json.dumps(info, indent=2))
+    click.echo(json.dumps(info, indent=2) if as_json else poles_table(info))
 
 
 @main.command()

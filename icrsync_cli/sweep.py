@@ -20,7 +20,7 @@ Rows
 One row per (run, controller), columns in this order: ``run``, ``controller``,
 ``seed``, each varied key (named as written, e.g. ``sensors.angle_noise``), the
 metrics of :data:`METRIC_COLUMNS`, the other flat numbers of the summary in
-alphabetical order (e.g. ``estimate_error_mean``), and ``error`` (None, or the
+alphabetical order (e.g. ``estimate_error_deg_mean``), and ``error`` (None, or the
 message of a run that became non-finite; its metrics are then None).
 :func:`execute_sweep` gives every row the same columns, None where a controller
 does not report one.
@@ -903,7 +903,7 @@ def normalize_rows(rows: list[dict]) -> list[dict]:
     """Every row with the same columns in the canonical order, None where absent.
 
     Controllers report different extras (only an estimator-backed ``sm`` has
-    ``estimate_error_*``); :func:`execute_sweep` returns rows normalized this way.
+    ``estimate_error_deg_*``); :func:`execute_sweep` returns rows normalized this way.
     """
     columns = _columns(rows)
     return [{c: row.get(c) for c in columns} for row in rows]

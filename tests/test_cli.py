@@ -222,18 +222,22 @@ def test_to_takes_no_estimator_and_no_fault_detection(root, tmp_path):
         assert result.exit_code == 0, result.output
         s = json.loads(summary.read_text())
         assert s["controller_options"] == {key: False}
-        assert ("estimate_error" in s) == (key != "estimator")
+        assert ("estimate_error_deg" in s) == (key != "estimator")
 
 
 def test_poles_command_reports_real_stable_poles():
     """Eq. 8 (docs/theory.md §5): the default gains give real poles inside the unit circle."""
-    result = CliRunner().invoke(main, ["poles", "1.0", "4.0"])
+    result = CliRunner().invoke(main, ["poles", "1.0", "4.0", "--json"])
     assert result.exit_code == 0
     info = json.loads(result.output)
     assert info["stable"] and info["no_overshoot"]
     assert all(abs(complex(*p)) < 1 for p in info["poles"])
-    bad = json.loads(CliRunner().invoke(main, ["poles", "40", "1"]).output)
+    bad = json.loads(CliRunner().invoke(main, ["poles", "40", "1", "--json"]).output)
     assert not bad["stable"]
+    table = CliRunner().invoke(main, ["poles", "1.0", "4.0"]).output
+    assert "+0.7433" in table and "+0.3767" in table  # README: z = 0.743 and 0.377
+    assert "stable (every |z| < 1): yes" in table
+    assert "no overshoot (poles real and positive): yes" in table
 
 
 def test_subprocess_version_help_and_run(tmp_path, point_turn_file):

@@ -316,7 +316,8 @@ def test_icr_at_infinity(tmp_path):
     assert data.topics["/events"][0]["x"] is None
     assert data.topics["/sync"][0]["n"][2] == 0.0
     paths = plot_logs([log], tmp_path / "fig")
-    assert len(paths) == 5
+    # Every figure but the potential field, which exists for point turns only.
+    assert [p.stem for p in paths] == [s for s in FIGURES if s != "potential_field"]
     for p in paths:
         png_size(p)
 

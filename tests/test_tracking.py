@@ -46,7 +46,7 @@ def test_sm_under_noise_beats_nm_fivefold_without_clipping(root, sequence, seed)
     assert sm["commands_saturated"] == 0
     assert sm["steering_rmse_deg"]["mean"] <= nm["steering_rmse_deg"]["mean"] / 5
     assert sm["deactivations"] == []  # no false alarm from the noise
-    assert sm["estimate_error"]["mean"] < math.radians(2.0)
+    assert sm["estimate_error_deg"]["mean"] < 2.0
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,7 @@ def test_other_faults_complete_without_clipping_and_log_strict_json(
 def test_log_holds_estimate_active_wheels_and_faults(tmp_path, point_turn_file):
     """Tracking issue, log additions: /icr/estimate with a 4x4 covariance,
     /wheels/active booleans, one /faults message per detection; the summary holds
-    estimate_error and deactivations."""
+    estimate_error_deg and deactivations."""
     sequence, rover, _ = load_sequence(point_turn_file)
     rover = dataclasses.replace(rover, faults=(Fault("CL", "blocked", 45.0),))
     out = tmp_path / "blocked.mcap"
@@ -153,15 +153,15 @@ def test_log_holds_estimate_active_wheels_and_faults(tmp_path, point_turn_file):
     assert active[-1]["active"] == [True, True, False, True, True, True]
     summary = json.loads(json.dumps(result.summary))
     assert summary["deactivations"][0]["wheel"] == "CL"
-    assert {"mean", "max"} <= summary["estimate_error"].keys()
+    assert {"mean", "max"} <= summary["estimate_error_deg"].keys()
 
 
 def test_estimate_tracks_the_truth_without_noise(point_turn_file):
     """With exact sensors the EKF estimate stays on the fitted ICR of the true
-    angles (summary estimate_error, on the unit sphere)."""
+    angles (summary estimate_error_deg, on the unit sphere)."""
     result, _ = _simulate(point_turn_file, "sm")
-    assert result.summary["estimate_error"]["max"] < math.radians(2.0)
-    assert result.summary["estimate_error"]["mean"] < math.radians(0.5)
+    assert result.summary["estimate_error_deg"]["max"] < 2.0
+    assert result.summary["estimate_error_deg"]["mean"] < 0.5
 
 
 # ---------------------------------------------------------------------------

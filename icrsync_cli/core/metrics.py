@@ -202,9 +202,10 @@ def summary(totals: Totals, limits: SteeringLimits, drive: DriveLimits) -> dict:
     mean = totals.rmse_sum / totals.steps if totals.steps else 0.0
     extra = {}
     if totals.estimate_count:
-        extra["estimate_error"] = {
-            "mean": totals.estimate_sum / totals.estimate_count,
-            "max": totals.estimate_max,
+        # Degrees, like every angle a person reads in the summary.
+        extra["estimate_error_deg"] = {
+            "mean": math.degrees(totals.estimate_sum / totals.estimate_count),
+            "max": math.degrees(totals.estimate_max),
         }
     lateral = totals.lateral_sum / totals.lateral_count if totals.lateral_count else 0.0
     rolling = totals.rolling_rmse_sum / totals.rolling_steps if totals.rolling_steps else 0.0

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +48,14 @@ FORMATS = ("png", "svg", "pdf")
 _ROW_SIZE = (8.0, 4.5)  # in, per subplot row
 _VIEW_LIMIT = 3.0  # m, half-size of the largest ICR view box
 _MARKER_STEP = 2.0  # s, ICR path markers at equal time increments
+_ARROW_STEP = 6.0  # s, direction arrows along the ICR path
 _DEFAULT_FIELD_TARGET = (1.0, 0.3)  # m, potential-field target for a non-point-turn log
-_CONTROLLER_NAMES = {"sm": "SM (synchronized)", "nm": "NM (naive)"}
+_CONTROLLER_NAMES = {
+    "sm": "SM (synchronized)",
+    "nm": "NM (naive)",
+    "to": "TO (time-optimal)",
+    "ss": "SS (stop and steer)",
+}
 _PATH_COLORS = ("C0", "C1", "C4", "C3", "C5", "C6", "C7", "C8", "C9")  # no C2: green = target
 _RUN_METADATA = ("icrsync.run", "run")
 _POINT_TURN = "point_turn"
@@ -240,6 +246,8 @@ class _Run:
         self.repulsion = eps if math.isfinite(eps) else None
 
         self.controller = str(meta.get("controller") or "").strip()
+        options = _json(meta, "controller_options")
+        self.options: dict = options if isinstance(options, dict) else {}
         seq = _json(meta, "sequence")
         self.sequence: dict = seq if isinstance(seq, dict) else {}
         self.sequence_name = str(self.sequence.get("name") or meta.get("sequence_name") or "")
@@ -286,7 +294,7 @@ class _Run:
     def label(self) -> str:
         """Controller name for a title or legend (the file name when unknown)."""
         c = self.controller
-        name = _CONTROLLER_NAMES.get(c.lower(), c) if c else self.path.stem
+        name = controller_label(c, self.options) if c else self.path.stem
         return f"{name} [{self.path.name}]" if self.show_file and c else name
 
     @property
@@ -318,6 +326,25 @@ class _Run:
                 if m in ("", _POINT_TURN) and np.isfinite([x, y]).all() and math.hypot(x, y) > 1e-6:
                     return np.array([x, y]), True
         return np.array(_DEFAULT_FIELD_TARGET), False
+
+
+def controller_label(name: str, options: Mapping[str, Any] | None = None) -> str:
+    """One label per controller, everywhere: ``SM (synchronized)``, ``TO (time-optimal)``.
+
+    A variant (``sm:saturation=paper``, or a log's ``controller_options``) appends its
+    options: ``SM (synchronized) saturation=paper``. Unknown names are upper-cased.
+    """
+    base, _, variant = str(name).partition(":")
+    label = _CONTROLLER_NAMES.get(base.lower(), base.upper())
+    extra = [variant] if variant else []
+    extra += [f"{k}={_option_text(v)}" for k, v in sorted((options or {}).items())]
+    return " ".join([label, *extra])
+
+
+def _option_text(v: Any) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    return str(v)
 
 
 def _seq_icr(e: Mapping[str, Any]) -> tuple[float, float]:
@@ -393,10 +420,17 @@ def _legend_right(ax) -> None:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
-def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str, from_zero=False):
+def _time_series(
+    runs: list[_Run], Figure, draw, title: str, ylabel: str, from_zero=False, sharey=True
+):
+    """One row per run, sharing the time axis.
+
+    ``sharey`` puts every row on one scale (angles, which compare at a glance);
+    without it each row scales to its own data, so that 0.001° under one controller
+    and 5° under another both show (RMSE, forces).
+    """
     fig = Figure(figsize=(_ROW_SIZE[0], _ROW_SIZE[1] * len(runs)), layout="constrained")
-    # One scale for all rows, so that the controllers compare at a glance.
-    axes = fig.subplots(len(runs), 1, sharex=True, sharey=True, squeeze=False)[:, 0]
+    axes = fig.subplots(len(runs), 1, sharex=True, sharey=sharey, squeeze=False)[:, 0]
     t_end = max(r.t_end for r in runs)
     for ax, run in zip(axes, runs, strict=True):
         draw(ax, run)
@@ -404,10 +438,11 @@ def _time_series(runs: list[_Run], Figure, draw, title: str, ylabel: str, from_z
         ax.set_ylabel(ylabel)
         _legend_right(ax)
     axes[-1].set_xlabel("time (s)")
-    if from_zero:  # after every row is drawn: the rows share one y scale
-        axes[0].autoscale_view()
-        bottom, top = axes[0].get_ylim()
-        axes[0].set_ylim(0.0, max(top, 1e-6))
+    if from_zero:  # after every row is drawn (shared or not)
+        for ax in axes[:1] if sharey else axes:
+            ax.autoscale_view()
+            bottom, top = ax.get_ylim()
+            ax.set_ylim(0.0, max(top, 1e-6))
     if t_end > 0:
         axes[-1].set_xlim(0.0, t_end)
     fig.suptitle(title, fontsize=12)
@@ -452,9 +487,11 @@ def _fig_rmse(runs: list[_Run], Figure):
         runs,
         Figure,
         draw,
-        "Steering synchronization error (paper Fig. 9)",
+        "Steering synchronization error (paper Fig. 9)"
+        + ("; each row has its own y scale" if len(runs) > 1 else ""),
         "steering RMSE (deg)",
         from_zero=True,
+        sharey=False,
     )
 
 
@@ -483,9 +520,11 @@ def _fig_lateral(runs: list[_Run], Figure):
         runs,
         Figure,
         draw,
-        "Lateral wheel forces, contact model — modelled, not measured (cf. paper Fig. 8)",
+        "Lateral wheel forces, contact model — modelled, not measured (cf. paper Fig. 8)"
+        + ("\neach row has its own y scale" if len(runs) > 1 else ""),
         "|lateral force| (N), contact model",
         from_zero=True,
+        sharey=False,
     )
 
 
@@ -571,9 +610,13 @@ def _fig_icr(runs: list[_Run], Figure):
             mec=color,
             zorder=3,
         )
-    if any_path:  # one neutral legend entry for the time markers of all logs
+        _direction_arrows(ax, t, clipped, color, 0.05 * half)
+    if any_path:  # neutral legend entries for the markers and arrows of all logs
         ax.plot(
             [], [], "o", ms=4, mfc="white", mec="0.3", label=f"markers every {_MARKER_STEP:g} s"
+        )
+        ax.plot(
+            [], [], marker=r"$\rightarrow$", ls="", ms=10, color="0.3", label="direction of travel"
         )
     tgt = _clip(targets, half)
     tgt = tgt[np.all(np.isfinite(tgt), axis=1)]
@@ -613,6 +656,39 @@ def _fig_icr(runs: list[_Run], Figure):
     )
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     return fig
+
+
+def _direction_arrows(ax, t: np.ndarray, xy: np.ndarray, color, length: float) -> None:
+    """Arrowheads along a path every ``_ARROW_STEP`` s, pointing the way the ICR moves.
+
+    ``xy`` is the clipped path (NaN outside the view); an arrow is drawn where the
+    path moves between a mark and the next sample, with a fixed length in data units.
+    """
+    idx = _time_marks(t, _ARROW_STEP)
+    idx = idx[idx + 1 < len(xy)]
+    d = xy[idx + 1] - xy[idx]
+    norm = np.hypot(d[:, 0], d[:, 1])
+    ok = np.isfinite(norm) & (norm > 1e-9) & np.all(np.isfinite(xy[idx]), axis=1)
+    if not ok.any():
+        return
+    u = d[ok] / norm[ok, None] * length
+    p = xy[idx[ok]]
+    ax.quiver(
+        p[:, 0],
+        p[:, 1],
+        u[:, 0],
+        u[:, 1],
+        color=color,
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        width=0.004,
+        headwidth=4.5,
+        headlength=5.0,
+        headaxislength=4.5,
+        pivot="mid",
+        zorder=4,
+    )
 
 
 def _time_marks(t: np.ndarray, step: float) -> np.ndarray:
@@ -702,25 +778,35 @@ def _fig_field(run: _Run, Figure):
 # --------------------------------------------------------------------------- public API
 
 
-def plot_logs(paths: Sequence[Path], out_dir: Path, fmt: str = "png", dpi: int = 150) -> list[Path]:
+def plot_logs(
+    paths: Sequence[Path],
+    out_dir: Path,
+    fmt: str = "png",
+    dpi: int = 150,
+    progress: Callable[[Path], None] | None = None,
+) -> list[Path]:
     """Write the paper's result figures for one or more run logs.
 
     Parameters
     ----------
     paths : sequence of Path
         MCAP run logs. With several, the time series get one row per log (first log
-        on top) and the ICR path overlays them; the potential field uses the first.
+        on top) and the ICR path overlays them; the potential field uses the first,
+        and is drawn only when it is a point turn with a target off the origin (the
+        field of eq. 7 exists in point-turn mode only).
     out_dir : Path
         Output directory, created if missing.
     fmt : str
         ``png``, ``svg`` or ``pdf``.
     dpi : int
         Resolution (png) and rasterisation resolution.
+    progress : callable, optional
+        Called with each file's path once it is written.
 
     Returns
     -------
     list of Path
-        The five files, in the order of :data:`FIGURES`.
+        The files, in the order of :data:`FIGURES` (four without a potential field).
 
     Raises
     ------
@@ -745,11 +831,15 @@ def plot_logs(paths: Sequence[Path], out_dir: Path, fmt: str = "png", dpi: int =
         "icr_path": lambda: _fig_icr(runs, Figure),
         "potential_field": lambda: _fig_field(runs[0], Figure),
     }
+    if not runs[0].field_target()[1]:
+        del builders["potential_field"]
     written = []
     with matplotlib.rc_context(_rc()):
         for stem in FIGURES:
-            fig = builders[stem]()
-            written.append(_save(fig, out_dir, stem, fmt, dpi))
+            if stem in builders:
+                written.append(_save(builders[stem](), out_dir, stem, fmt, dpi))
+                if progress is not None:
+                    progress(written[-1])
     return written
 
 
@@ -776,15 +866,19 @@ def _bars(
     spreads: dict | None = None,
     percent: dict | None = None,
 ) -> None:
-    """Grouped bars: one group per sequence, one bar per controller.
+    """Grouped bars on a log scale: one group per sequence, one bar per controller.
 
     ``values`` and ``spreads`` map (sequence, controller) to lists (one item per
     cell); several cells are averaged and shown as dots, a spread as an error bar.
     ``percent`` (same keys) adds a "(x %)" to the value labels, e.g. % of the maximum.
+    The log scale shows 0.001° beside 5°; every bar carries its value, and a zero
+    (which a log axis cannot draw) is labelled at the bottom of the axis.
     """
     n = max(len(ctrls), 1)
     width = 0.8 / n
     top = 0.0  # highest bar, error bar or dot
+    low = math.inf  # smallest positive value
+    zeros = []  # x of bars whose value is exactly 0
     x = np.arange(len(seqs), dtype=float)
     for k, c in enumerate(ctrls):
         means, errs, singles, texts = [], [], [], []  # per sequence
@@ -801,7 +895,7 @@ def _bars(
                 text += f"\n({np.mean(pc):.1f} %)"
             texts.append(text)
         xk = x - 0.4 + width * (k + 0.5)
-        label = _CONTROLLER_NAMES.get(c.lower(), c)
+        label = controller_label(c)
         yerr = errs if any(e > 0 for e in errs) else None
         bars = ax.bar(
             xk,
@@ -818,20 +912,32 @@ def _bars(
             if len(vals) > 1:
                 ax.plot([xi] * len(vals), vals, "k.", ms=4, zorder=3)
             top = max([top, *vals])
+            low = min([low, *(v for v in vals if v > 0)])
+            if vals and float(np.mean(vals)) == 0.0:
+                zeros.append(xi)
         top = max([top] + [m + e for m, e in zip(means, errs, strict=True) if math.isfinite(m)])
     ax.set_xticks(x, seqs)
     ax.set_xlabel("sequence")
-    ax.set_ylabel(ylabel)
+    ax.set_ylabel(ylabel + ", log scale")
     ax.set_title(title)
-    # Room above the bars for their (up to two-line) labels.
-    ax.set_ylim(0.0, top * (1.3 if percent else 1.15) if top > 0 else 1.0)
+    ax.set_yscale("log")
+    if top > 0:
+        # A decade below the smallest bar; room above the largest for its labels.
+        bottom = (low if math.isfinite(low) else top) / 10.0
+        ax.set_ylim(bottom, top * (8.0 if percent else 5.0))
+        for xi in zeros:
+            ax.text(xi, bottom, "0", ha="center", va="bottom", fontsize=8)
     ax.grid(axis="x", visible=False)
     if legend:
         ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
 def plot_comparison(
-    cells: Sequence[Mapping[str, Any]], out_dir: Path, fmt: str = "png", dpi: int = 150
+    cells: Sequence[Mapping[str, Any]],
+    out_dir: Path,
+    fmt: str = "png",
+    dpi: int = 150,
+    progress: Callable[[Path], None] | None = None,
 ) -> list[Path]:
     """Write grouped bar charts of a comparison, one bar per controller per sequence.
 
@@ -848,6 +954,8 @@ def plot_comparison(
         ``png``, ``svg`` or ``pdf``.
     dpi : int
         Resolution.
+    progress : callable, optional
+        Called with each file's path once it is written.
 
     Returns
     -------
@@ -903,6 +1011,8 @@ def plot_comparison(
             )
         fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
         written.append(_save(fig, out_dir, "compare_rmse", fmt, dpi))
+        if progress is not None:
+            progress(written[-1])
 
         fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
         _bars(
@@ -915,6 +1025,8 @@ def plot_comparison(
             spreads=collect("lateral_force_mean_n_spread"),
         )
         written.append(_save(fig, out_dir, "compare_lateral_force", fmt, dpi))
+        if progress is not None:
+            progress(written[-1])
 
         fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
         _bars(
@@ -933,4 +1045,6 @@ def plot_comparison(
             percent=collect("drive_effort_pct_of_max") if has_pct else None,
         )
         written.append(_save(fig, out_dir, "compare_drive_effort", fmt, dpi))
+        if progress is not None:
+            progress(written[-1])
     return written

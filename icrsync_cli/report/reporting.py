@@ -90,13 +90,12 @@ def run_table(summary: dict) -> str:
         ("lateral force*", f"mean {summary['lateral_force_n']['mean']:.3f} N"),
         ("drive effort*", f"{summary['drive_effort']:.2f} N·s"),
     ]
-    if "estimate_error" in summary:
-        e = summary["estimate_error"]
+    if "estimate_error_deg" in summary:
+        e = summary["estimate_error_deg"]
         rows.append(
             (
                 "estimate error",
-                f"mean {math.degrees(e['mean']):.4f}°, "
-                f"max {math.degrees(e['max']):.4f}° on the sphere",
+                f"mean {e['mean']:.4f}°, max {e['max']:.4f}° on the sphere",
             )
         )
     if summary.get("deactivations"):
@@ -112,6 +111,25 @@ def run_table(summary: dict) -> str:
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     lines.append("* contact model output (docs/theory.md §10), not a hardware measurement")
     return "\n".join(lines)
+
+
+def poles_table(info: dict) -> str:
+    """The closed-loop poles of eq. 8 (docs/theory.md §5) as a labelled table.
+
+    ``info`` is what ``controllers.closed_loop_poles`` returns.
+    """
+    rows = [
+        (f"z{i + 1}", f"{re:+.4f}", f"{im:+.4f}", f"{math.hypot(re, im):.4f}")
+        for i, (re, im) in enumerate(info["poles"])
+    ]
+    yes = {True: "yes", False: "no"}
+    head = f"nested P-controller, eq. 8: Kv {info['kv']:g}, Ka {info['ka']:g}, T {info['T']:g} s\n"
+    return (
+        head
+        + _table(("pole", "real", "imaginary", "|z|"), rows, "")
+        + f"stable (every |z| < 1): {yes[bool(info['stable'])]}\n"
+        + f"no overshoot (poles real and positive): {yes[bool(info['no_overshoot'])]}"
+    )
 
 
 def _mean_spread(values: list[float]) -> tuple[float, float]:
