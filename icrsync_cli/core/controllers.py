@@ -201,8 +201,8 @@ def accel_interval_along(
 def max_accel_along(J: np.ndarray, g: np.ndarray, direction: np.ndarray, A_max: float):
     """Largest ``alpha >= 0`` with ``|g_i + alpha J_i·d| <= A_max`` for all i.
 
-    The upper end of :func:`accel_interval_along` (the corrected eq. 5-6, MATH.md
-    §4: the bound is the minimum over the wheels).
+    The upper end of :func:`accel_interval_along` (the corrected eq. 5-6,
+    docs/theory.md §4: the bound is the minimum over the wheels).
 
     Returns
     -------
