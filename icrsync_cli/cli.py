@@ -820,9 +820,9 @@ def analyze(ctx, bag, rover_path, topic, joint_map, rate_hz, out, summary_path):
 
 
 @main.command()
-@click.argument("kv", type=float, callback=_finite)
-@click.argument("ka", type=float, callback=_finite)
-@click.option("--rate-hz", type=float, default=5.0, show_default=True, callback=_finite)
+@click.argument("kv", type=float)
+@click.argument("ka", type=float)
+@click.option("--rate-hz", type=float, default=5.0, show_default=True)
 @click.option(
     "--json",
     "as_json",
