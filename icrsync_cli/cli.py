@@ -703,7 +703,7 @@ def examples(ctx, copy_to):
 )
 @click.pass_context
 def plot(ctx, logs, out_dir, fmt):
-    """Draw the paper's figures 5 and 8-11 from one or more LOGS.
+    """Draw the paper's figures 5 and 8-11 and the steering rates from one or more LOGS.
 
     Several logs are stacked the paper's way (first on top) or overlaid.
     """

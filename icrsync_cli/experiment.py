@@ -211,6 +211,7 @@ CONTROLLER_OPTIONS: dict[str, dict[str, tuple]] = {
     },
     "nm": {},
     "to": {"fault_detection": (True, False), "estimator": (True, False)},
+    "ss": {},
 }
 
 _SEED_RE = re.compile(r"[0-9]{1,19}")

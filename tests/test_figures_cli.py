@@ -122,7 +122,11 @@ def test_bars_are_log_scale_with_every_value(tmp_path, monkeypatch):
         ("to:fault_detection=off", ("to:fault_detection=off", "to", {"fault_detection": False})),
         (
             "sm:estimator=off,fault_detection=on",
-            ("sm:estimator=off,fault_detection=on", "sm", {"estimator": False, "fault_detection": True}),
+            (
+                "sm:estimator=off,fault_detection=on",
+                "sm",
+                {"estimator": False, "fault_detection": True},
+            ),
         ),
     ],
 )
@@ -177,7 +181,11 @@ def test_compare_variants_fresh_folder_and_progress(tmp_path):
     assert "figure: " in first.stderr  # progress while drawing
     cells = json.loads((out / "summary.json").read_text())["cells"]
     assert [c["controller"] for c in cells] == ["sm", "sm:saturation=paper"]
-    assert (out / "short_ackermann_sm-saturation-paper.mcap").is_file()
+    variant_log = out / "short_ackermann_sm-saturation-paper.mcap"
+    assert variant_log.is_file()
+    # The variant's options are in the log, and rerun replays them byte for byte.
+    again = runner.invoke(main, ["rerun", str(variant_log), "--out", str(tmp_path / "re.mcap")])
+    assert again.exit_code == 0 and "identical: yes" in again.output, again.output
     (out / "notes.txt").write_text("mine")
     second = runner.invoke(
         main,

@@ -199,7 +199,7 @@ def nm_log(tmp_path):
 # --------------------------------------------------------------------------- plot_logs
 
 
-def test_five_png_files(sm_log, tmp_path):
+def test_one_png_file_per_figure(sm_log, tmp_path):
     out = tmp_path / "fig"
     paths = plot_logs([sm_log], out)
     assert [p.name for p in paths] == [f"{s}.png" for s in FIGURES]
@@ -228,7 +228,7 @@ def test_dpi_scales_size(sm_log, tmp_path):
 @pytest.mark.parametrize(("fmt", "magics"), [("svg", (b"<?xml", b"<svg")), ("pdf", (b"%PDF",))])
 def test_vector_formats(sm_log, tmp_path, fmt, magics):
     paths = plot_logs([sm_log], tmp_path / fmt, fmt=fmt)
-    assert len(paths) == 5
+    assert len(paths) == len(FIGURES)
     for p in paths:
         assert p.suffix == f".{fmt}"
         assert p.read_bytes().lstrip().startswith(magics), p.name
@@ -257,7 +257,7 @@ def test_deterministic_vector(sm_log, tmp_path, fmt):
 def test_two_logs_stack_time_series(sm_log, nm_log, tmp_path):
     one = {p.stem: png_size(p) for p in plot_logs([sm_log], tmp_path / "one")}
     two = {p.stem: png_size(p) for p in plot_logs([sm_log, nm_log], tmp_path / "two")}
-    for stem in ("steering_angles", "steering_rmse", "lateral_forces"):
+    for stem in ("steering_angles", "steering_rates", "steering_rmse", "lateral_forces"):
         assert two[stem][1] > 1.8 * one[stem][1], stem
         assert two[stem][0] == one[stem][0]
     # Overlaid, not stacked.
@@ -268,7 +268,7 @@ def test_two_logs_stack_time_series(sm_log, nm_log, tmp_path):
 def test_without_contact_forces(tmp_path):
     log = write_log(tmp_path / "nocontact.mcap", contact=False)
     paths = plot_logs([log], tmp_path / "fig")
-    assert len(paths) == 5
+    assert len(paths) == len(FIGURES)
     w, h = png_size(tmp_path / "fig" / "lateral_forces.png")
     assert w >= 800 and h >= 400
 
@@ -361,7 +361,7 @@ def test_truncated_log_still_plots(tmp_path):
     assert run.truncated and len(run.t_angle) > 0
     with pytest.warns(LogTruncatedWarning):
         paths = plot_logs([cut], tmp_path / "fig")
-    assert len(paths) == 5
+    assert len(paths) == len(FIGURES)
 
 
 def test_missing_steering_topic(tmp_path):

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from icrsync_cli.report.plotting import FIGURES
+
 EXE = [sys.executable, "-m", "icrsync_cli"]
 
 
@@ -106,7 +108,7 @@ def test_sigkill_leaves_a_plottable_partial_log(tmp_path):
     warnings = [line for line in plot.stderr.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "truncated" in warnings[0]
     pngs = sorted(figures.glob("*.png"))
-    assert len(pngs) == 5
+    assert len(pngs) == len(FIGURES)  # a point turn: every figure
     for png in pngs:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
 

@@ -56,7 +56,9 @@ def parse_variant(text: str, allowed: Mapping[str, Mapping[str, tuple]]) -> tupl
         if not eq or not key:
             raise VariantError(f"{label}: expected key=value pairs after ':', got {pair!r}")
         if key not in takes:
-            raise VariantError(f"{label}: {name} has no option {key!r}; options: {', '.join(takes)}")
+            raise VariantError(
+                f"{label}: {name} has no option {key!r}; options: {', '.join(takes)}"
+            )
         options[key] = _value(value.strip(), takes[key], f"{label}: {key}")
     return label, name, options
 

@@ -37,7 +37,14 @@ from icrsync_cli.files import AtomicFile, OutputError
 
 __all__ = ["FIGURES", "COMPARISON_FIGURES", "PlotError", "plot_comparison", "plot_logs"]
 
-FIGURES = ("steering_angles", "steering_rmse", "lateral_forces", "icr_path", "potential_field")
+FIGURES = (
+    "steering_angles",
+    "steering_rates",
+    "steering_rmse",
+    "lateral_forces",
+    "icr_path",
+    "potential_field",
+)
 """Stems of the files written by :func:`plot_logs`, in order."""
 
 COMPARISON_FIGURES = ("compare_rmse", "compare_lateral_force", "compare_drive_effort")
@@ -254,6 +261,10 @@ class _Run:
 
         self.t_angle = _times(actual)
         self.angle = _rows(actual, "angle", width)
+        self.rate = _rows(actual, "rate", width)
+        steering = rover.get("steering") if isinstance(rover, dict) else None
+        max_rate = _num(steering.get("max_rate")) if isinstance(steering, dict) else math.nan
+        self.max_rate = max_rate if math.isfinite(max_rate) and max_rate > 0 else None
 
         sync = topics.get("/sync") or []
         self.t_sync = _times(sync)
@@ -460,6 +471,43 @@ def _fig_angles(runs: list[_Run], Figure):
 
     return _time_series(
         runs, Figure, draw, "Steering angles (paper Fig. 10)", "steering angle (deg)"
+    )
+
+
+def _fig_rates(runs: list[_Run], Figure):
+    """Steering rates over Omega_max (deg/s when the log has no rover limits)."""
+
+    def scale(run: _Run) -> float:
+        return 1.0 / run.max_rate if run.max_rate else math.degrees(1.0)
+
+    def draw(ax, run: _Run) -> None:
+        _event_lines(ax, run)
+        if not np.isfinite(run.rate).any():
+            _note(ax, "no steering rates in this log")
+            return
+        for j, (name, c) in enumerate(zip(run.wheels, _wheel_colors(len(run.wheels)), strict=True)):
+            ax.plot(run.t_angle, run.rate[:, j] * scale(run), color=c, lw=1.2, label=name)
+        if run.max_rate:
+            for sign in (-1.0, 1.0):
+                ax.axhline(sign, color="0.3", ls="--", lw=0.9)
+            peak = np.nanmax(np.abs(run.rate)) * scale(run)
+            ax.text(
+                0.99,
+                0.95,
+                f"peak {peak:.2f} Ω_max",
+                transform=ax.transAxes,
+                ha="right",
+                va="top",
+                bbox={"boxstyle": "round", "fc": "white", "ec": "0.7", "alpha": 0.9},
+            )
+
+    known = all(r.max_rate for r in runs)
+    return _time_series(
+        runs,
+        Figure,
+        draw,
+        "Steering rates" + (" over the rover's Ω_max (dashed: ±Ω_max)" if known else ""),
+        "rate / Ω_max" if known else "steering rate (deg/s)",
     )
 
 
@@ -806,7 +854,8 @@ def plot_logs(
     Returns
     -------
     list of Path
-        The files, in the order of :data:`FIGURES` (four without a potential field).
+        The files, in the order of :data:`FIGURES` (without the potential field
+        unless the first log is a point turn).
 
     Raises
     ------
@@ -826,6 +875,7 @@ def plot_logs(
     out_dir = _make_dir(out_dir)
     builders = {
         "steering_angles": lambda: _fig_angles(runs, Figure),
+        "steering_rates": lambda: _fig_rates(runs, Figure),
         "steering_rmse": lambda: _fig_rmse(runs, Figure),
         "lateral_forces": lambda: _fig_lateral(runs, Figure),
         "icr_path": lambda: _fig_icr(runs, Figure),
