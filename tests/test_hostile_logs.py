@@ -15,6 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from icrsync_cli.cli import main
+from icrsync_cli.core.controllers import CONTROLLERS
 from icrsync_cli.experiment import CONTROLLER_OPTIONS, check_controller
 from icrsync_cli.inputs.config import ConfigError
 from icrsync_cli.logs import logio
@@ -163,7 +164,8 @@ def test_every_option_the_cli_writes_is_accepted(tmp_path, root):
 
 
 def test_check_controller_table():
-    assert set(CONTROLLER_OPTIONS) == {"sm", "nm", "to"}
+    # Every controller, so that rerun replays a log of any (ss takes no options).
+    assert set(CONTROLLER_OPTIONS) == set(CONTROLLERS)
     assert check_controller("sm", {"saturation": "paper"}, "x", "k") == {"saturation": "paper"}
     with pytest.raises(ConfigError, match=r"k_options\.estimator: must be one of true, false"):
         check_controller("sm", {"estimator": 1}, "x", "k")
