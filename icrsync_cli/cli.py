@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 
 from . import __version__, stopping
+from .progress import Progress
 
 EXIT_BAD_INPUT = 2
 
@@ -22,7 +23,12 @@ SHIPPED_SEQUENCES = ("point_turn", "ackermann")
 
 @contextmanager
 def _graceful_stop():
-    """A section where SIGINT/SIGTERM only ask the run loop to stop (``stopping``)."""
+    """A section where SIGINT/SIGTERM only ask the run loop to stop (``stopping``).
+
+    A signal that came before (during start-up) stops the command here: no run starts.
+    """
+    if stopping.requested():
+        raise stopping.error()
     with stopping.cooperative() as stop:
         yield _Stop(stop)
 
@@ -543,7 +549,7 @@ def compare(
     with (
         _graceful_stop() as stop,
         _user_errors(ctx),
-        click.progressbar(length=len(jobs), label="runs", file=sys.stderr, show_pos=True) as bar,
+        Progress(len(jobs), "runs") as bar,  # erased before any error line
     ):
         for path, seq, rover, rpath, ctrl, s in jobs:
             if stop():
@@ -1022,9 +1028,7 @@ def sweep(
         with (
             _graceful_stop() as stop,
             _user_errors(ctx),
-            click.progressbar(
-                length=len(tasks), label="runs", file=sys.stderr, show_pos=True
-            ) as bar,
+            Progress(len(tasks), "runs") as bar,  # from the first result; erased before errors
         ):
             rows = execute_sweep(
                 tasks,

@@ -46,6 +46,7 @@ class Interrupted(BaseException):
 class _State:
     signum: int | None = None
     depth = 0  # nesting of cooperative sections
+    raised = False  # Interrupted is raised once: a second signal can't break the unwinding
 
 
 _state = _State()
@@ -55,7 +56,8 @@ def _handler(signum, frame) -> None:
     first = _state.signum is None
     if first:
         _state.signum = signum
-    if _state.depth == 0:
+    if _state.depth == 0 and not _state.raised:
+        _state.raised = True
         raise Interrupted(_state.signum)
 
 
@@ -90,8 +92,9 @@ def handlers() -> Iterator[None]:
     except ValueError:  # not the main thread: leave signals alone
         pass
     if any(h is not _handler for h in previous.values()):
-        _state.signum, _state.depth = None, 0  # a fresh command (a signal during
-        # start-up, after install(), is kept: the command then stops at its first poll)
+        # A fresh command. (A signal during start-up, after install(), is kept: the
+        # command then stops before its first run.)
+        _state.signum, _state.depth, _state.raised = None, 0, False
     try:
         yield
     finally:

@@ -6,9 +6,11 @@ test hits the phase on a loaded machine too."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -124,3 +126,100 @@ def test_signal_while_a_large_sweep_runs(tmp_path, point_turn_file):
     stderr = _stopped_cleanly(proc, signal.SIGTERM)
     done = int(stderr.split("interrupted after ")[1].split(" of ")[0])
     assert len([ln for ln in out.read_text().splitlines() if ln]) == (1 + done if done else 0)
+
+
+# ------------------------------------------------------------------ start-up
+
+#: Delays after the entry point's handlers are in place: the heavy imports (click,
+#: numpy, scipy, the package), loading the inputs, the first periods.
+START_UP_DELAYS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.4, 0.8)
+
+
+def _console_script(tmp_path: Path) -> list[str]:
+    """The ``icrsync`` console script as pip generates it from pyproject's entry point."""
+    text = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
+    match = re.search(r'^icrsync = "([\w.]+):(\w+)"$', text, re.MULTILINE)
+    assert match, "no icrsync entry point in pyproject.toml"
+    script = tmp_path / "icrsync"
+    script.write_text(
+        f"import sys\nfrom {match[1]} import {match[2]}\n"
+        f"if __name__ == '__main__':\n    sys.exit({match[2]}())\n"
+    )
+    return [sys.executable, str(script)]
+
+
+def _catches_sigterm(pid: int) -> bool:
+    """Whether the process has a handler for SIGTERM (the entry point installs it)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = next(ln for ln in status.splitlines() if ln.startswith("SigCgt:"))
+    return bool(int(caught.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+
+
+def _signal_after_handlers(proc, delay: float, signum, early: list) -> None:
+    deadline = time.monotonic() + 60
+    while not _catches_sigterm(proc.pid) and proc.poll() is None:
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.001)
+    # The handlers come before the heavy imports: numpy is not loaded yet.
+    early.append(not _mapped(proc.pid, "_multiarray_umath"))
+    time.sleep(delay)
+    if proc.poll() is None:
+        proc.send_signal(signum)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+@pytest.mark.parametrize("command", ["run", "compare", "sweep"])
+def test_a_signal_at_any_moment_of_start_up(tmp_path, point_turn_file, command):
+    """Through the console script, from the moment its handlers are in place: 130/143,
+    one line, no traceback, and any log that exists is finished. The processes run side
+    by side, each with its own delay and signal."""
+    exe = _console_script(tmp_path)
+    delays = START_UP_DELAYS if command == "run" else START_UP_DELAYS[::2]
+    procs = []
+    for k, delay in enumerate(delays):
+        work = tmp_path / f"w{k}"
+        work.mkdir()
+        args = {
+            "run": ["run", str(point_turn_file), "--out", str(work / "x.mcap")],
+            "compare": ["compare", "nm", "--sequence", str(point_turn_file)]
+            + ["--out-dir", str(work)],
+            "sweep": ["sweep", str(point_turn_file), "--runs", "4", "--workers", "1"]
+            + ["--out", str(work / "rows.csv"), "--logs", str(work / "logs")],
+        }[command]
+        signum = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        proc = _start([*exe, *args], work)
+        early: list[bool] = []
+        thread = threading.Thread(target=_signal_after_handlers, args=(proc, delay, signum, early))
+        thread.start()
+        procs.append((proc, thread, signum, work, early))
+    for proc, thread, signum, work, early in procs:
+        thread.join()
+        assert early == [True]
+        _, stderr = proc.communicate(timeout=240)
+        assert proc.returncode == STATUS[signum], (work.name, stderr)
+        assert "Traceback" not in stderr, stderr
+        assert [ln for ln in stderr.splitlines() if ln.strip()], stderr
+        assert all("interrupted" in ln for ln in stderr.splitlines() if ln.strip()), stderr
+        for log in work.rglob("*.mcap"):
+            assert _finished(log), log
+        assert not list(work.rglob(".*.part"))
+
+
+def test_the_console_script_installs_the_handlers_before_any_heavy_import(tmp_path):
+    """Importing the entry point's module installs the handlers and loads neither click
+    nor numpy (the slow part of start-up, where a signal used to give a traceback)."""
+    text = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
+    module = re.search(r'^icrsync = "([\w.]+):\w+"$', text, re.MULTILINE)[1]
+    probe = (
+        "import signal, sys\n"
+        f"import {module}\n"
+        "heavy = sorted({'click', 'numpy', 'scipy', 'yaml', 'mcap'} & set(sys.modules))\n"
+        "handlers = {signal.getsignal(s).__module__ for s in (signal.SIGINT, signal.SIGTERM)}\n"
+        "print(heavy, sorted(handlers))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert done.stdout.split("\n")[0] == "[] ['icrsync_cli.stopping']", done
