@@ -210,7 +210,8 @@ _max_log_option = click.option(
     default=2 * 1000**3,
     show_default=True,
     metavar="BYTES",
-    help="Refuse, before it starts, a run whose log is estimated larger than this.",
+    help="Refuse, before it starts, a run whose log is estimated larger than this "
+    "(before compression).",
 )
 
 

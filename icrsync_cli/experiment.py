@@ -50,7 +50,7 @@ def check_log_budget(request: RunRequest, max_log_bytes: int | None = DEFAULT_MA
     if max_log_bytes is not None and request.out is not None and size > max_log_bytes:
         periods = math.ceil(request.sequence.duration * request.rover.controller.rate_hz)
         raise LogBudgetError(
-            f"the log would be about {size / 1e9:.3g} GB ({periods} periods of "
+            f"the log would be about {size / 1e9:.3g} GB before compression ({periods} periods of "
             f"{len(request.rover.wheels)} wheels, scene at {request.scene_hz:g} Hz), more "
             f"than the bound of {max_log_bytes / 1e9:.3g} GB; shorten the duration, lower "
             "--scene-hz or raise --max-log-bytes"

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 from click.testing import CliRunner
+from mcap.reader import make_reader
 
 from icrsync_cli.cli import main
 from icrsync_cli.experiment import (
@@ -186,8 +187,9 @@ def _ring_rover(n: int):
     [(4, "sm", 0.0, 30), (6, "nm", 1.0, 30), (8, "to", 5.0, 30), (3, "sm", 1.0, 260)],
 )
 def test_the_log_estimate_bounds_the_written_log(tmp_path, wheels, controller, scene_hz, duration):
-    """The estimate is an upper bound of the real size, and not a loose one (within 2x),
-    for other rovers, controllers, scene rates and a path that fills up (260 s at 1 Hz)."""
+    """The estimate is an upper bound of the log's size before chunk compression, and
+    not a loose one (within 2x), for other rovers, controllers, scene rates and a path
+    that fills up (260 s at 1 Hz); the compressed file is smaller still."""
     rover = _ring_rover(wheels)
     doc = {**_seq_doc(), "duration": duration}
     doc["events"] = [
@@ -199,8 +201,11 @@ def test_the_log_estimate_bounds_the_written_log(tmp_path, wheels, controller, s
     request = RunRequest(seq, rover, controller, 0, {}, out, (), scene_hz)
     estimate = check_log_budget(request)
     execute(request)
-    actual = out.stat().st_size
-    assert actual <= estimate <= 2 * actual, (actual, estimate)
+    written = out.stat().st_size
+    with open(out, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    actual = written + sum(c.uncompressed_size - c.compressed_size for c in chunks)
+    assert written <= actual <= estimate <= 2 * actual, (written, actual, estimate)
 
 
 def test_a_run_whose_log_would_be_too_large_is_refused_before_it_starts(tmp_path):

@@ -256,6 +256,7 @@ def test_subprocess_version_help_and_run(tmp_path, point_turn_file):
         timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
+    assert out.stat().st_size <= 2_000_000  # a default point-turn log: at most 2 MB
     s = json.loads(summary.read_text())
     assert s["steering_rmse_deg"]["mean"] <= 0.05
     assert math.isfinite(s["drive_effort"])

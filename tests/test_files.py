@@ -296,13 +296,17 @@ def test_no_space_in_the_middle_of_a_log(tmp_path, short, monkeypatch):
     assert not list(tmp_path.glob(".*.part"))
 
 
+TINY_FS_BYTES = 16 * 1024
+
+
 @pytest.fixture()
 def tiny_fs(tmp_path):
-    """A 64 KiB tmpfs (needs mount rights; skipped without them)."""
+    """A 16 KiB tmpfs (needs mount rights; skipped without them)."""
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True
+        ["mount", "-t", "tmpfs", "-o", f"size={TINY_FS_BYTES}", "tmpfs", str(mnt)],
+        capture_output=True,
     )
     if done.returncode != 0:
         pytest.skip("cannot mount a tmpfs here")
@@ -310,7 +314,9 @@ def tiny_fs(tmp_path):
     subprocess.run(["umount", str(mnt)], check=False)
 
 
-def test_a_real_full_disk(tiny_fs, short):
+def test_a_real_full_disk(tiny_fs, short, a_log):
+    # The same run's (compressed) log is larger than the whole file system.
+    assert a_log.stat().st_size > 2 * TINY_FS_BYTES
     out = tiny_fs / "run.mcap"
     out.write_bytes(VICTIM)
     _one_line_error(_invoke(["run", short, "--out", out]), out, "No space left")

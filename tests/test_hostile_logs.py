@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from mcap.reader import make_reader
 
 from icrsync_cli.cli import main
 from icrsync_cli.core.controllers import CONTROLLERS
@@ -280,13 +281,21 @@ def _peak_bytes(fn) -> int:
         tracemalloc.stop()
 
 
+def _content_bytes(path) -> int:
+    """The log's size before chunk compression: what a reader goes through."""
+    with open(path, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    packed = sum(c.compressed_size - c.uncompressed_size for c in chunks)
+    return path.stat().st_size - packed
+
+
 def test_rerun_memory_does_not_grow_with_the_log(tmp_path, good):
     """A log 15 times longer is read for rerun in about the same memory."""
     seq = tmp_path / "long.yaml"
     seq.write_text(SHORT.replace("duration: 4", "duration: 60"))
     long = tmp_path / "long.mcap"
     assert CliRunner().invoke(main, ["run", str(seq), "--out", str(long)]).exit_code == 0
-    assert long.stat().st_size > 10 * good.stat().st_size
+    assert _content_bytes(long) > 10 * _content_bytes(good)
     short_peak = _peak_bytes(lambda: read_log(good, topics=()))
     long_peak = _peak_bytes(lambda: read_log(long, topics=()))
     assert long_peak < 1.5 * short_peak + 64 * 1024, (short_peak, long_peak)
@@ -298,3 +307,104 @@ def test_plot_decodes_only_the_topics_it_draws(good):
     data = read_log(good, topics=_TOPICS)
     assert set(data.topics) <= set(_TOPICS) and "/scene" not in data.topics
     assert len(data.topics["/steering/actual"]) == 20
+
+
+# --------------------------------------------------------------------- compressed bombs
+
+
+def _bomb_data(kind: str, size: int) -> bytes:
+    """``size`` zero bytes compressed, built in pieces (the test holds no big buffer)."""
+    piece = b"\0" * (1 << 20)
+    if kind == "zstd":
+        import zstandard
+
+        packer = zstandard.ZstdCompressor().compressobj()
+        out = [packer.compress(piece) for _ in range(size // len(piece))]
+        return b"".join(out) + packer.flush()
+    import lz4.frame
+
+    packer = lz4.frame.LZ4FrameCompressor()
+    out = [packer.begin()] + [packer.compress(piece) for _ in range(size // len(piece))]
+    return b"".join(out) + packer.flush()
+
+
+def _with_chunk(tmp_path: Path, good: Path, change) -> Path:
+    """``good`` with its largest chunk replaced by ``change(chunk)``, written with mcap's
+    own record classes (the data-section CRC is left out: 0 means none)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Chunk, DataEnd
+    from mcap.stream_reader import StreamReader
+
+    with open(good, "rb") as f:
+        records = list(StreamReader(f, emit_chunks=True).records)
+    largest = max((r for r in records if isinstance(r, Chunk)), key=lambda c: c.uncompressed_size)
+    builder = RecordBuilder()
+    for r in records:
+        r = change(r) if r is largest else r
+        r = DataEnd(data_section_crc=0) if isinstance(r, DataEnd) else r
+        r.write(builder)
+    path = tmp_path / "bomb.mcap"
+    magic = b"\x89MCAP0\r\n"
+    path.write_bytes(magic + builder.end() + magic)
+    return path
+
+
+def _chunk_like(chunk, **fields):
+    from mcap.records import Chunk
+
+    keep = ("compression", "data", "message_start_time", "message_end_time")
+    values = {k: getattr(chunk, k) for k in keep}
+    values.update(uncompressed_crc=0, uncompressed_size=chunk.uncompressed_size)
+    return Chunk(**{**values, **fields})
+
+
+def test_a_rewritten_log_reads_like_the_original(tmp_path, good):
+    """The control of the bomb tests: rewriting a chunk unchanged changes nothing."""
+    same = _with_chunk(tmp_path, good, lambda c: c)
+    assert read_log(same).topics == read_log(good).topics
+
+
+@pytest.mark.parametrize("kind", ["zstd", "lz4"])
+def test_a_chunk_that_decompresses_beyond_its_declared_size_is_refused(tmp_path, good, kind):
+    """200 MB of zeros behind a chunk that declares 4 KB: one line naming the file, and
+    the reader never holds more than the declared size."""
+    data = _bomb_data(kind, 200 << 20)
+    log = _with_chunk(
+        tmp_path,
+        good,
+        lambda c: _chunk_like(c, compression=kind, data=data, uncompressed_size=4096),
+    )
+    start = time.monotonic()
+
+    def read() -> None:
+        with pytest.raises(LogError, match="more than the 4096 bytes"):
+            read_log(log)
+
+    peak = _peak_bytes(read)
+    assert peak < 8 << 20 and time.monotonic() - start < 10, peak
+    result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
+    _one_line(result, str(log), "decompresses to more than")
+
+
+def test_a_chunk_that_declares_a_huge_size_is_refused_before_decompressing(tmp_path, good):
+    log = _with_chunk(tmp_path, good, lambda c: _chunk_like(c, uncompressed_size=2**62))
+    result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
+    _one_line(result, str(log), "declares 4611686018427387904 bytes uncompressed")
+
+
+def test_a_chunk_with_an_unknown_compression_is_one_line(tmp_path, good):
+    log = _with_chunk(tmp_path, good, lambda c: _chunk_like(c, compression="brotli"))
+    result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
+    _one_line(result, str(log), "'brotli'")
+
+
+def test_a_record_that_claims_a_huge_length_is_one_line(tmp_path, good):
+    """A record length of 2**40 right after the header: refused, nothing allocated."""
+    raw = bytearray(good.read_bytes())
+    header_len = int.from_bytes(raw[9:17], "little")
+    at = 8 + 9 + header_len  # the second record's opcode, then its length
+    raw[at + 1 : at + 9] = (2**40).to_bytes(8, "little")
+    log = tmp_path / "huge-record.mcap"
+    log.write_bytes(bytes(raw))
+    with pytest.raises(LogError, match="larger than the bound"):
+        read_log(log)

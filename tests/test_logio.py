@@ -631,17 +631,23 @@ def test_damaged_index_falls_back_to_a_complete_scan(tmp_path, long_log):
     assert data.metadata == full.metadata
 
 
+def _middle_chunk(raw: bytes) -> tuple[int, int]:
+    """Start and length of the middle chunk record of a finished log."""
+    summary = make_reader(io.BytesIO(raw)).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    return middle.chunk_start_offset, middle.chunk_length
+
+
 @pytest.mark.parametrize("finished", [True, False])
 def test_corrupt_chunk_ends_the_scan(tmp_path, long_log, finished):
-    """A flipped byte in a (compressed) chunk fails its CRC or its decompression: the
-    messages before that chunk are kept."""
+    """A flipped byte in a chunk's compressed data (a decompression error or a failed
+    chunk CRC): the messages before that chunk are kept, none of its own."""
     raw, full = long_log
-    with io.BytesIO(raw) as f:
-        chunks = make_reader(f).get_summary().chunk_indexes
-    chunk = next(c for c in chunks if c.chunk_start_offset > len(raw) // 2)
-    at = chunk.chunk_start_offset + chunk.chunk_length // 2
-    bad = bytearray(raw if finished else raw[: int(len(raw) * 0.9)])
-    bad[at] ^= 0xFF
+    start, length = _middle_chunk(raw)
+    at = start + length - 16  # inside the compressed data, past the chunk's header
+    bad = bytearray(raw if finished else raw[: start + length + 100])
+    bad[at] ^= 0x5A
     path = tmp_path / "corrupt.mcap"
     path.write_bytes(bytes(bad))
     data, _ = read_truncated(path)
@@ -650,16 +656,19 @@ def test_corrupt_chunk_ends_the_scan(tmp_path, long_log, finished):
     assert all(m["yaw"] == 0.1 for m in data.topics["/rover/pose"])
 
 
-def test_finished_file_is_read_through_the_index(tmp_path, long_log, monkeypatch):
+def test_a_finished_file_is_read_in_one_pass_without_its_index(tmp_path, long_log, monkeypatch):
+    """Reading never needs the summary's index (a hostile one can't steer the reader):
+    a finished file is one linear pass, complete and without a warning."""
     raw, full = long_log
     path = tmp_path / "run.mcap"
     path.write_bytes(raw)
 
-    def no_scan(*args, **kwargs):
-        raise AssertionError("linear scan used for a finished file")
+    def no_index(*args, **kwargs):
+        raise AssertionError("the index was used")
 
-    monkeypatch.setattr(logio, "StreamReader", no_scan)
-    assert read_ok(path).topics == full.topics
+    monkeypatch.setattr(logio, "make_reader", no_index)
+    data = read_ok(path)
+    assert not data.truncated and data.topics == full.topics
 
 
 def test_register_overrides_a_known_topic_for_one_writer(tmp_path):
@@ -671,11 +680,3 @@ def test_register_overrides_a_known_topic_for_one_writer(tmp_path):
         summary = make_reader(f).get_summary()
     assert [s.name for s in summary.schemas.values()] == ["custom.Sync"]
     assert SCHEMAS["/sync"][0] == "icrsync.Synchronization"
-
-
-def test_private_chunk_flush_fallback(tmp_path, monkeypatch):
-    """The fallback for an mcap without ``Writer.flush()`` also bounds the loss."""
-    monkeypatch.setattr(logio, "_CHUNK_FLUSH", "private")
-    snapshot = _write_and_snapshot(tmp_path, 64.3, 10.0)
-    data, _ = read_truncated(snapshot)
-    assert times(data, "/rover/pose").max() >= 64.3 - 10.0

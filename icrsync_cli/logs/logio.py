@@ -25,19 +25,21 @@ import json
 import math
 import os
 import stat
-import struct
 import warnings
-from collections import defaultdict
-from collections.abc import Iterable, Mapping
+import zlib
+from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Mapping as MappingABC
+from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import RecordLengthLimitExceeded
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Message, MessageIndex, Metadata
+from mcap.records import Attachment, Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -67,26 +69,12 @@ RUN_METADATA_NAME = "icrsync.run"
 """Name of the metadata record holding the ``metadata`` passed to :class:`LogWriter`."""
 
 MESSAGE_ENCODING = "json"
-_DEFAULT_CHUNK_SIZE = 1024 * 1024  # mcap's default
-_FALLBACK_CHUNK_SIZE = 16 * 1024
+_CHUNK_SIZE = 1024 * 1024  # mcap's default; a chunk is also closed every flush_every_s
+COMPRESSION = "zstd"
+"""Chunk compression of the logs written: zstd (``zstandard``), deterministic for a
+given input and library version, so identical runs still give identical bytes."""
 
 
-def _chunk_flush_kind() -> str | None:
-    """How this mcap version lets us close the current chunk.
-
-    mcap 1.6 has a public ``Writer.flush()`` (closes the chunk, writes it, flushes the
-    stream). Versions without it have the private, name-mangled
-    ``Writer.__finalize_chunk``; if neither exists the writer is given small chunks,
-    which bounds what a kill loses by size rather than by simulated time.
-    """
-    if callable(getattr(Writer, "flush", None)):
-        return "public"
-    if callable(getattr(Writer, "_Writer__finalize_chunk", None)):  # pragma: no cover
-        return "private"
-    return None  # pragma: no cover
-
-
-_CHUNK_FLUSH = _chunk_flush_kind()
 SCHEMA_ENCODING = "jsonschema"
 _MAGIC = b"\x89MCAP0\r\n"
 _INF = math.inf
@@ -438,107 +426,6 @@ def _check_str_dict(what: str, d: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
-_MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, then Message fields
-_MESSAGE_OPCODE = 0x05
-_MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel_id, sequence, log_time, publish_time
-
-
-def _message_adder(writer: Writer):
-    """``writer.add_message``, or an equivalent that writes the same bytes faster.
-
-    mcap's ``Writer.add_message`` builds a ``Message`` record object and writes it
-    field by field, about 6 µs a message, several times what the message itself
-    costs. The equivalent below does the same bookkeeping (statistics, chunk times,
-    message index) on the writer's own state and packs the record in one
-    ``struct.pack``; the file is byte for byte the same. It relies on the internals
-    of mcap 1.6, so it is used only when those are there and a sample record packs
-    exactly as mcap's own ``Message.write`` writes it; otherwise the public method.
-    """
-    stats = getattr(writer, "_Writer__statistics", None)
-    chunk = getattr(writer, "_Writer__chunk_builder", None)
-    finalize = getattr(writer, "_Writer__finalize_chunk", None)
-    chunk_size = getattr(writer, "_Writer__chunk_size", None)
-    records = getattr(chunk, "record_writer", None)
-    stat_fields = ("message_count", "message_start_time", "message_end_time")
-    chunk_fields = ("num_messages", "message_start_time", "message_end_time")
-    if (
-        finalize is None
-        or not isinstance(chunk_size, int)
-        or not isinstance(getattr(records, "_buffer", None), io.BytesIO)
-        or not all(hasattr(stats, a) for a in stat_fields)
-        or not isinstance(getattr(stats, "channel_message_counts", None), defaultdict)
-        or not all(hasattr(chunk, a) for a in chunk_fields)
-        or not isinstance(getattr(chunk, "message_indices", None), dict)
-        or not _MESSAGE_LAYOUT_OK
-    ):
-        return writer.add_message  # pragma: no cover - another mcap version
-    pack = _MESSAGE_HEADER.pack
-    counts = stats.channel_message_counts
-    indices = chunk.message_indices
-
-    def add(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int):
-        # Writer.add_message: the statistics (min/max written as comparisons)
-        if stats.message_count == 0 or log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        counts[channel_id] += 1
-        stats.message_count += 1
-        # ChunkBuilder.add_message: chunk times, message index, the record
-        if chunk.num_messages == 0 or log_time < chunk.message_start_time:
-            chunk.message_start_time = log_time
-        if log_time > chunk.message_end_time:
-            chunk.message_end_time = log_time
-        index = indices.get(channel_id)
-        if not index:
-            index = indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-        buffer = records._buffer  # a new one after every finished chunk
-        offset = buffer.tell()
-        index.records.append((log_time, offset))
-        chunk.num_messages += 1
-        size = _MESSAGE_FIXED + len(data)
-        buffer.write(pack(_MESSAGE_OPCODE, size, channel_id, sequence, log_time, publish_time))
-        buffer.write(data)
-        # Writer.__maybe_finalize_chunk
-        if offset + 9 + size > chunk_size:
-            finalize()
-
-    return add
-
-
-class _MessageIndex(MessageIndex):
-    """mcap's ``MessageIndex`` record, its entries packed in one ``struct.pack``."""
-
-    def write(self, stream) -> None:
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write2(self.channel_id)
-        stream.write4(len(self.records) * 16)
-        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *chain.from_iterable(self.records)))
-        stream.finish_record()
-
-
-def _message_layout_ok() -> bool:
-    """Whether mcap writes a Message record as ``_MESSAGE_HEADER`` + data."""
-    try:
-        from mcap.data_stream import RecordBuilder
-
-        builder = RecordBuilder()
-        Message(channel_id=3, log_time=7, data=b"{}", publish_time=11, sequence=5).write(builder)
-        expected = _MESSAGE_HEADER.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + 2, 3, 5, 7, 11) + b"{}"
-        if builder.end() != expected:
-            return False
-        entries = [(7, 0), (9, 31), (2**40, 2**33)]
-        MessageIndex(channel_id=4, records=entries).write(builder)
-        _MessageIndex(channel_id=4, records=entries).write(builder)
-        both = builder.end()
-        return both[: len(both) // 2] == both[len(both) // 2 :]
-    except Exception:  # pragma: no cover - another mcap version
-        return False
-
-
-_MESSAGE_LAYOUT_OK = _message_layout_ok()
-
-
 # --------------------------------------------------------------------------- writer
 
 
@@ -576,7 +463,8 @@ class LogWriter:
     Notes
     -----
     The MCAP writer is always finished (``finish()``), whether the log is closed,
-    kept or deleted. Messages are JSON (see :func:`encode_message`), uncompressed.
+    kept or deleted. Messages are JSON (see :func:`encode_message`) in zstd-compressed
+    chunks (:data:`COMPRESSION`).
     Callers that already hold a message's JSON bytes use :meth:`write_encoded`.
     """
 
@@ -601,7 +489,6 @@ class LogWriter:
         self._seq: dict[int, int] = {}
         self._next_flush_t = -_INF
         self._closed = False
-        self._add = None  # set below: how a message record is added
 
         # An existing log is replaced by a complete one only, never by the partial log
         # of a run that failed (see __exit__).
@@ -611,11 +498,8 @@ class LogWriter:
         self._fh = self._out.file  # closed in _finish
         try:
             self._writer = Writer(
-                self._fh,
-                chunk_size=_DEFAULT_CHUNK_SIZE if _CHUNK_FLUSH else _FALLBACK_CHUNK_SIZE,
-                compression=CompressionType.NONE,
+                self._fh, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD
             )
-            self._add = _message_adder(self._writer)
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(RUN_METADATA_NAME, run_meta)
             for name, data in atts:
@@ -634,13 +518,7 @@ class LogWriter:
 
     def _flush(self) -> None:
         """Close the current chunk, write it and flush the file to the OS."""
-        if _CHUNK_FLUSH == "public":
-            self._writer.flush()
-        elif _CHUNK_FLUSH == "private":  # mcap without a public flush()
-            self._writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
-            self._fh.flush()
-        else:  # pragma: no cover - no chunk flush at all: chunks are small instead
-            self._fh.flush()
+        self._writer.flush()
 
     # ------------------------------------------------------------------ API
 
@@ -753,7 +631,7 @@ class LogWriter:
         ns = round(t * 1e9)
         seq = self._seq[channel_id] + 1
         self._seq[channel_id] = seq
-        self._add(channel_id, ns, data, ns, seq)
+        self._writer.add_message(channel_id, ns, data, ns, seq)
         if t >= self._next_flush_t:
             self._flush()
             self._next_flush_t = t + self.flush_every_s
@@ -981,24 +859,216 @@ def _schema_problem(value: Any, schema: Mapping[str, Any], where: str) -> str | 
     return None
 
 
+class _Column:
+    """One field of a topic's messages as a growing array: numbers (NaN for null or a
+    missing field), lists of numbers of one width, or, for anything else, objects."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = max(int(capacity), 16)
+        self.kind = ""  # "" (only nulls so far), "num", "vec" or "obj"
+        self.values: Any = None
+
+    def _grow(self, need: int) -> None:
+        cap = self.capacity
+        while cap < need:
+            cap *= 2
+        if self.kind in ("num", "vec") and cap != len(self.values):
+            grown = np.full((cap, *self.values.shape[1:]), np.nan)
+            grown[: len(self.values)] = self.values
+            self.values = grown
+        self.capacity = cap
+
+    def put(self, i: int, v: Any) -> None:
+        if v is None and self.kind != "obj":
+            return  # NaN already (or still no kind)
+        kind = _kind(v)
+        if self.kind == "":
+            self._start(kind, v, i)
+        elif kind != self.kind or (kind == "vec" and len(v) != self.values.shape[1]):
+            self._to_objects(i)
+        if i >= self.capacity:
+            self._grow(i + 1)
+        if self.kind == "obj":
+            self.values.extend([None] * (i + 1 - len(self.values)))
+            self.values[i] = v
+        else:
+            self.values[i] = [math.nan if x is None else x for x in v] if kind == "vec" else v
+
+    def _start(self, kind: str, v: Any, i: int) -> None:
+        self.kind = kind
+        if kind == "num":
+            self.values = np.full(self.capacity, np.nan)
+        elif kind == "vec":
+            self.values = np.full((self.capacity, len(v)), np.nan)
+        else:
+            self.values = [None] * i
+
+    def _to_objects(self, n: int) -> None:
+        """Mixed kinds (a hostile or foreign log): keep exact values from here on."""
+        self.values = [self.get(i) for i in range(n)]
+        self.kind = "obj"
+
+    def get(self, i: int) -> Any:
+        if self.kind == "num":
+            v = float(self.values[i])
+            return None if v != v else v
+        if self.kind == "vec":
+            return [None if x != x else x for x in self.values[i].tolist()]
+        if self.kind == "obj":
+            return self.values[i] if i < len(self.values) else None
+        return None
+
+    def trimmed(self, n: int) -> None:
+        if self.kind in ("num", "vec") and len(self.values) != n:
+            self.values = self.values[:n].copy()
+        elif self.kind == "obj":
+            self.values.extend([None] * (n - len(self.values)))
+        self.capacity = max(n, 1)
+
+    def reorder(self, order: np.ndarray) -> None:
+        if self.kind in ("num", "vec"):
+            self.values = self.values[order]
+        elif self.kind == "obj":
+            self.values = [self.values[i] for i in order]
+
+
+def _kind(v: Any) -> str:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return "num"
+    if isinstance(v, list) and all(
+        x is None or (isinstance(x, (int, float)) and not isinstance(x, bool)) for x in v
+    ):
+        return "vec"
+    return "obj"
+
+
+class MessageTable(SequenceABC):
+    """The messages of one topic, kept as one array per requested field.
+
+    A read-only sequence of mappings (``table[i].get("angle")``), as a list of decoded
+    messages would be, but its memory is that of the arrays: ``column(name)`` gives a
+    field as a float array, shape ``(M,)`` for numbers and ``(M, W)`` for lists of W
+    numbers, NaN where a message has null or lacks the field. Fields that are not
+    numbers (strings, objects, mixed lengths) are kept as Python values.
+    """
+
+    def __init__(self, fields: Iterable[str], capacity: int = 0) -> None:
+        self.fields = tuple(dict.fromkeys(fields))
+        self._n = 0
+        self._cols = {f: _Column(capacity) for f in self.fields}
+        self.log_times = np.zeros(max(int(capacity), 16), dtype=np.int64)
+        """MCAP ``log_time`` of every message, ns, shape ``(M,)``."""
+
+    def append(self, msg: Mapping[str, Any], log_time: int = 0) -> None:
+        i = self._n
+        for name, col in self._cols.items():
+            col.put(i, msg.get(name))
+        if i >= len(self.log_times):
+            self.log_times = np.concatenate([self.log_times, np.zeros_like(self.log_times)])
+        self.log_times[i] = log_time
+        self._n = i + 1
+
+    def column(self, name: str) -> np.ndarray | None:
+        """A numeric field as a float array (NaN for null); None if it is not numeric."""
+        col = self._cols.get(name)
+        if col is None:
+            return None
+        if col.kind == "":
+            return np.full(self._n, np.nan)
+        if col.kind in ("num", "vec"):
+            return col.values[: self._n]
+        return None
+
+    def _finish(self) -> None:
+        """Trim to the messages read and put them in log-time order (stable)."""
+        times = self.log_times[: self._n]
+        order = None
+        if np.any(times[1:] < times[:-1]):
+            order = np.argsort(times, kind="stable")
+        self.log_times = times.copy() if order is None else times[order]
+        for col in self._cols.values():
+            col.trimmed(self._n)
+            if order is not None:
+                col.reorder(order)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the numeric columns."""
+        return sum(c.values.nbytes for c in self._cols.values() if c.kind in ("num", "vec"))
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(self._n))]
+        if not -self._n <= i < self._n:
+            raise IndexError(i)
+        return _Row(self, i % self._n)
+
+
+class _Row(MappingABC):
+    """One message of a :class:`MessageTable` (its requested fields)."""
+
+    def __init__(self, table: MessageTable, i: int) -> None:
+        self._table, self._i = table, i
+
+    def __getitem__(self, name: str) -> Any:
+        col = self._table._cols.get(name)
+        if col is None:
+            raise KeyError(name)
+        return col.get(self._i)
+
+    def __iter__(self):
+        return iter(self._table.fields)
+
+    def __len__(self) -> int:
+        return len(self._table.fields)
+
+
 class _Collector:
     """Decodes and checks messages as they are read, keeping only what is asked for."""
 
-    def __init__(self, path: Path, truncated: bool, topics: Iterable[str] | None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        topics: Iterable[str] | None,
+        fields: Mapping[str, Iterable[str]] | None = None,
+        counts: Mapping[str, int] | None = None,
+    ) -> None:
         self.path = path
-        self.data = LogData(truncated=truncated)
-        self.wanted = None if topics is None else set(topics)
+        self.data = LogData()
+        self.fields = dict(fields or {})
+        self.wanted = None if topics is None else set(topics) | set(self.fields)
+        self.counts = dict(counts or {})
         self.channels: dict[int, Channel] = {}
         self.count = 0
 
     def channel(self, ch: Channel) -> None:
         self.channels[ch.id] = ch
-        if ch.message_encoding == MESSAGE_ENCODING and self._wants(ch.topic):
-            self.data.topics.setdefault(ch.topic, [])
-            self.data.log_times.setdefault(ch.topic, [])
+        topic = ch.topic
+        if ch.message_encoding == MESSAGE_ENCODING and self._wants(topic):
+            if topic in self.fields and topic not in self.data.topics:
+                self.data.topics[topic] = MessageTable(
+                    self.fields[topic], self.counts.get(topic, 0)
+                )
+            self.data.topics.setdefault(topic, [])
+            self.data.log_times.setdefault(topic, [])
 
     def _wants(self, topic: str) -> bool:
         return self.wanted is None or topic in self.wanted
+
+    @property
+    def wants_messages(self) -> bool:
+        return self.wanted is None or bool(self.wanted)
+
+    def add(self, record: Any) -> None:
+        if isinstance(record, Message):
+            self.message(record)
+        elif isinstance(record, Channel):
+            self.channel(record)
+        elif isinstance(record, (Metadata, Attachment)):
+            self.record(record)
 
     def message(self, m: Message) -> None:
         self.count += 1
@@ -1016,8 +1086,12 @@ class _Collector:
             problem = _schema_problem(msg, known[1], "")
             if problem:
                 self._fail(ch.topic, m.log_time, f"does not match its schema: {problem}")
-        self.data.topics[ch.topic].append(msg)
-        self.data.log_times[ch.topic].append(m.log_time)
+        kept = self.data.topics[ch.topic]
+        if isinstance(kept, MessageTable):
+            kept.append(msg, m.log_time)
+        else:
+            kept.append(msg)
+            self.data.log_times[ch.topic].append(m.log_time)
 
     def _fail(self, topic: str, log_time: int, what: str):
         raise LogError(f"{self.path}: message on {topic} at log time {log_time / 1e9:.9f} s {what}")
@@ -1031,6 +1105,10 @@ class _Collector:
     def sort(self) -> None:
         """Order each topic by log time (stable: file order within a time)."""
         for topic, msgs in self.data.topics.items():
+            if isinstance(msgs, MessageTable):
+                msgs._finish()
+                self.data.log_times[topic] = msgs.log_times
+                continue
             lts = self.data.log_times[topic]
             if any(a > b for a, b in zip(lts, lts[1:], strict=False)):
                 order = sorted(range(len(lts)), key=lts.__getitem__)
@@ -1038,49 +1116,150 @@ class _Collector:
                 self.data.log_times[topic] = [lts[i] for i in order]
 
 
-def _read_indexed(f: io.BufferedReader, size: int, out: _Collector) -> bool:
-    """Read a finished file through its summary; False if it is unfinished."""
-    if size < 2 * len(_MAGIC):
-        return False
-    f.seek(size - len(_MAGIC))
-    if f.read(len(_MAGIC)) != _MAGIC:
-        return False
-    f.seek(0)
-    reader = make_reader(f, validate_crcs=True)
-    summary = reader.get_summary()
-    if summary is None:
-        return False
-    for ch in sorted(summary.channels.values(), key=lambda c: c.id):
-        out.channel(ch)
-    if out.wanted is None or out.wanted:
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.id not in out.channels:
-                out.channel(channel)
-            out.message(message)
-    for rec in chain(reader.iter_metadata(), reader.iter_attachments()):
-        out.record(rec)
-    return True
+MAX_CHUNK_BYTES = 64 * 1024 * 1024
+"""Largest uncompressed chunk read, bytes (the writer closes its chunks at 1 MiB)."""
+MAX_RECORD_BYTES = MAX_CHUNK_BYTES + 1024 * 1024
+"""Largest record read as it is stored (a compressed chunk, an attachment), bytes."""
+_CODECS = ("", "zstd", "lz4")
 
 
-def _read_linear(f: io.BufferedReader, out: _Collector) -> bool:
-    """Scan records from the start into ``out``; return whether the file was complete."""
-    f.seek(0)
+class _Damaged(Exception):
+    """A chunk that cannot be read (bad compressed data or CRC): the file ends there."""
+
+
+def _read_at_most(read, limit: int) -> bytes:
+    """Up to ``limit + 1`` bytes from ``read``: one more than allowed shows an excess."""
+    parts, n = [], 0
+    while n <= limit:
+        block = read(min(1 << 20, limit + 1 - n))
+        if not block:
+            break
+        parts.append(block)
+        n += len(block)
+    return b"".join(parts)
+
+
+def _inflate(chunk: Chunk, path: Path) -> bytes:
+    """A chunk's records, decompressed with the size it declares as a hard bound.
+
+    The declared size is checked before anything is decompressed, and decompression
+    stops one byte past it: a chunk cannot make the reader allocate more than
+    :data:`MAX_CHUNK_BYTES`, whatever its compressed data claim or contain.
+    """
+    declared = chunk.uncompressed_size
+    if chunk.compression not in _CODECS:
+        raise LogError(f"{path}: a chunk is compressed with {chunk.compression!r}, not zstd or lz4")
+    if declared > MAX_CHUNK_BYTES:
+        raise LogError(
+            f"{path}: a chunk declares {declared} bytes uncompressed, more than the bound "
+            f"of {MAX_CHUNK_BYTES}; not read"
+        )
     try:
-        for record in StreamReader(f, validate_crcs=True).records:
-            if isinstance(record, Message):
-                out.message(record)
-            elif isinstance(record, Channel):
-                out.channel(record)
-            elif isinstance(record, (Metadata, Attachment)):
-                out.record(record)
+        if chunk.compression == "zstd":
+            import zstandard
+
+            reader = zstandard.ZstdDecompressor().stream_reader(chunk.data, read_across_frames=True)
+            with reader:
+                data = _read_at_most(reader.read, declared)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+
+            with lz4.frame.open(io.BytesIO(chunk.data), "rb") as reader:
+                data = _read_at_most(reader.read, declared)
+        else:
+            data = bytes(chunk.data)
+    except Exception as e:  # zstd/lz4 errors on damaged data
+        raise _Damaged(str(e)) from None
+    if len(data) > declared:
+        raise LogError(
+            f"{path}: a chunk decompresses to more than the {declared} bytes it declares; not read"
+        )
+    if len(data) < declared or (
+        chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc
+    ):
+        raise _Damaged("chunk size or CRC")
+    return data
+
+
+def _chunk_records(chunk: Chunk, path: Path) -> Iterator[Message | Channel]:
+    """The Message and Channel records of a chunk, one at a time (a chunk of a million
+    tiny messages never becomes a million objects at once)."""
+    data = _inflate(chunk, path)
+    end = len(data)
+    stream = ReadDataStream(io.BytesIO(data))
+    while stream.count < end:
+        if end - stream.count < 9:
+            raise _Damaged("a record header is cut off")
+        opcode, length = stream.read1(), stream.read8()
+        start = stream.count
+        if length > end - start:
+            raise _Damaged("a record runs past its chunk")
+        if opcode == Opcode.MESSAGE:
+            yield Message.read(stream, length)
+        elif opcode == Opcode.CHANNEL:
+            yield Channel.read(stream)
+        padding = length - (stream.count - start)
+        if padding < 0:
+            raise _Damaged("a record is longer than its length")
+        stream.read(padding)  # the rest of a record, or one this reader does not use
+
+
+def _scan(f: io.BufferedReader, out: _Collector) -> bool:
+    """Read every record from the start into ``out``; return whether the file was complete.
+
+    One pass, chunk by chunk (:func:`_inflate` bounds each), so memory holds one chunk
+    and what ``out`` keeps. A file that ends early or is damaged midway keeps every
+    record before the damage.
+    """
+    f.seek(0)
+    reader = StreamReader(
+        f, emit_chunks=True, validate_crcs=True, record_size_limit=MAX_RECORD_BYTES
+    )
+    try:
+        for record in reader.records:
+            if isinstance(record, Chunk):
+                if out.wants_messages:  # rerun needs the metadata only
+                    for inner in _chunk_records(record, out.path):
+                        out.add(inner)
+            else:
+                out.add(record)
         # StreamReader stops normally only after the footer and the closing magic.
         complete = True
     except LogError:
         raise
+    except RecordLengthLimitExceeded:
+        raise LogError(
+            f"{out.path}: a record is larger than the bound of {MAX_RECORD_BYTES} bytes; not read"
+        ) from None
     except Exception:  # any other error ends a truncated file: keep the prefix
         complete = False
     out.sort()
     return complete
+
+
+def _message_counts(f: io.BufferedReader, size: int) -> dict[str, int]:
+    """Messages per topic from a finished file's statistics (capacity hints only: a
+    hint larger than the file could hold is ignored, and the arrays grow if needed)."""
+    try:
+        if size < 2 * len(_MAGIC):
+            return {}
+        f.seek(size - len(_MAGIC))
+        if f.read(len(_MAGIC)) != _MAGIC:
+            return {}
+        f.seek(0)
+        summary = make_reader(f).get_summary()
+        if summary is None or summary.statistics is None:
+            return {}
+        most = sum(min(c.uncompressed_size, MAX_CHUNK_BYTES) for c in summary.chunk_indexes)
+        most //= 31  # a Message record is at least 31 bytes
+        counts = {}
+        for cid, n in summary.statistics.channel_message_counts.items():
+            ch = summary.channels.get(cid)
+            if ch is not None and 0 < n <= most:
+                counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
+        return counts
+    except Exception:  # a damaged summary gives no hints
+        return {}
 
 
 def _open_regular(path: Path) -> io.BufferedReader:
@@ -1104,16 +1283,22 @@ def _open_regular(path: Path) -> io.BufferedReader:
         raise
 
 
-def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> LogData:
-    """Read a run log, as untrusted input.
+def read_log(
+    path: str | os.PathLike[str],
+    topics: Iterable[str] | None = None,
+    fields: Mapping[str, Iterable[str]] | None = None,
+) -> LogData:
+    """Read a run log, as untrusted input, in one streaming pass.
 
-    A finished file is read through its index. An unfinished or truncated one (no
-    footer, or an error midway) is read by a linear scan that keeps every record
-    decoded before the damage; then one :class:`LogTruncatedWarning` is emitted and
-    ``truncated`` is set. Messages are decoded as they are read (:func:`decode_json`:
-    size, depth and number bounds), must be JSON objects, and those of the topics of
-    :data:`SCHEMAS` must match their schema. FIFOs, devices and sockets are refused
-    before they are opened for reading.
+    Every record is read in file order, chunk by chunk; a chunk's declared
+    uncompressed size is checked against :data:`MAX_CHUNK_BYTES` before it is
+    decompressed, and decompression stops at that size. A file that is unfinished,
+    truncated or damaged midway (no footer, a bad CRC) keeps every record before the
+    damage; then one :class:`LogTruncatedWarning` is emitted and ``truncated`` is set.
+    Messages are decoded as they are read (:func:`decode_json`: size, depth and
+    number bounds), must be JSON objects, and those of the topics of :data:`SCHEMAS`
+    must match their schema. Each topic is in log-time order. FIFOs, devices and
+    sockets are refused before they are opened for reading.
 
     Parameters
     ----------
@@ -1122,6 +1307,10 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     topics : iterable of str, optional
         Decode only these topics' messages (``()``: metadata and attachments only);
         None decodes every topic.
+    fields : mapping of str to iterable of str, optional
+        Topics whose messages are kept as a :class:`MessageTable` of these fields
+        (arrays: memory that grows with the log only by what the arrays hold) instead
+        of a list of dicts; their topics are decoded too.
 
     Returns
     -------
@@ -1131,8 +1320,8 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     Raises
     ------
     LogError
-        If the file is not a regular MCAP file, or a message is malformed (the message
-        names the topic and the log time).
+        If the file is not a regular MCAP file, a message is malformed (the message
+        names the topic and the log time), or a chunk or record exceeds its bound.
     FileNotFoundError
         If the file does not exist.
     """
@@ -1141,16 +1330,9 @@ def read_log(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
         if f.read(len(_MAGIC)) != _MAGIC:
             raise LogError(f"{path}: not an MCAP file (bad magic)")
         size = f.seek(0, io.SEEK_END)
-        out = _Collector(path, False, topics)
-        try:
-            indexed = _read_indexed(f, size, out)
-        except LogError:
-            raise
-        except Exception:  # a damaged index: fall back to a scan
-            indexed = False
-        if not indexed:
-            out = _Collector(path, False, topics)
-            out.data.truncated = not _read_linear(f, out)
+        counts = _message_counts(f, size) if fields else {}
+        out = _Collector(path, topics, fields, counts)
+        out.data.truncated = not _scan(f, out)
     if out.data.truncated:
         warnings.warn(
             f"{path}: log is unfinished or truncated; read {out.count} messages by a linear scan",

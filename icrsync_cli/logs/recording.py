@@ -138,6 +138,10 @@ def estimate_log_bytes(
 ) -> int:
     """An upper estimate of the size of a run's log, bytes, before it is written.
 
+    It estimates the log before chunk compression (``logio.COMPRESSION``), what a
+    reader must go through; the file on disk, whose JSON chunks compress about
+    sevenfold, is smaller still, so the estimate bounds both.
+
     Parameters
     ----------
     rover, sequence : Rover, Sequence

@@ -148,9 +148,23 @@ def _num(v: Any) -> float:
     return math.nan
 
 
+def _column(msgs: Sequence[Mapping[str, Any]], key: str, ndim: int) -> np.ndarray | None:
+    """A numeric field straight from the reader's arrays (``logio.MessageTable``)."""
+    column = getattr(msgs, "column", None)
+    values = column(key) if column is not None else None
+    return values if values is not None and values.ndim == ndim else None
+
+
 def _rows(msgs: Sequence[Mapping[str, Any]], key: str, width: int) -> np.ndarray:
     """Per-wheel field of every message as an (M, width) float array, NaN-padded."""
+    values = _column(msgs, key, 2)
+    if values is not None and values.shape[1] == width:
+        return values
     out = np.full((len(msgs), width), np.nan)
+    if values is not None:
+        k = min(width, values.shape[1])
+        out[:, :k] = values[:, :k]
+        return out
     for i, m in enumerate(msgs):
         vals = m.get(key)
         if isinstance(vals, (list, tuple)):
@@ -160,30 +174,49 @@ def _rows(msgs: Sequence[Mapping[str, Any]], key: str, width: int) -> np.ndarray
 
 
 def _times(msgs: Sequence[Mapping[str, Any]]) -> np.ndarray:
-    return np.array([_num(m.get("t")) for m in msgs], dtype=float)
+    return _scalars(msgs, "t")
 
 
 def _scalars(msgs: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    values = _column(msgs, key, 1)
+    if values is not None:
+        return values
     return np.array([_num(m.get(key)) for m in msgs], dtype=float)
 
 
-def _xy_from_n(n: Any) -> tuple[float, float]:
-    """Cartesian ICR of a homogeneous ``n``; ``(nan, nan)`` at (or near) infinity."""
-    if not isinstance(n, (list, tuple)) or len(n) != 3:
-        return math.nan, math.nan
-    a = np.array([_num(v) for v in n])
-    norm = float(np.linalg.norm(a))
-    if not np.all(np.isfinite(a)) or norm == 0.0 or abs(a[2]) <= 1e-9 * norm:
-        return math.nan, math.nan
-    return float(a[0] / a[2]), float(a[1] / a[2])
+def _n_rows(msgs: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    """The homogeneous ICR ``n`` of every message, (M, 3); NaN where it is not 3 values."""
+    values = _column(msgs, "n", 2)
+    if values is not None and values.shape[1] == 3:
+        return values
+    out = np.full((len(msgs), 3), np.nan)
+    if values is None:  # not every n is a list of numbers: message by message
+        for i, m in enumerate(msgs):
+            n = m.get("n")
+            if isinstance(n, (list, tuple)) and len(n) == 3:
+                out[i] = [_num(v) for v in n]
+    return out
 
 
-def _msg_xy(m: Mapping[str, Any]) -> tuple[float, float]:
-    """ICR of a message with ``x``, ``y`` (null at infinity) and/or ``n``."""
-    x, y = _num(m.get("x")), _num(m.get("y"))
-    if math.isfinite(x) and math.isfinite(y):
-        return x, y
-    return _xy_from_n(m.get("n"))
+def _xy_from_n(n: np.ndarray) -> np.ndarray:
+    """Cartesian ICRs of homogeneous ``n`` rows (M, 3) -> (M, 2); NaN at (or near)
+    infinity, and where ``n`` is not finite."""
+    norm = np.linalg.norm(n, axis=1)
+    # A finite norm means finite entries; |n_z| > 1e-9 |n| also excludes n = 0.
+    ok = np.isfinite(norm) & (np.abs(n[:, 2]) > 1e-9 * norm)
+    out = np.full((len(n), 2), np.nan)
+    np.divide(n[:, :2], n[:, 2:3], out=out, where=ok[:, None])
+    return out
+
+
+def _msg_xy(msgs: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    """ICRs (M, 2) of messages with ``x``, ``y`` (null at infinity) and/or ``n``."""
+    xy = np.column_stack([_scalars(msgs, "x"), _scalars(msgs, "y")]).reshape(-1, 2)
+    given = np.isfinite(xy).all(axis=1)
+    if given.all():
+        return xy
+    xy[~given] = _xy_from_n(_n_rows(msgs))[~given]
+    return xy
 
 
 def _json(meta: Mapping[str, str], key: str) -> Any:
@@ -269,10 +302,10 @@ class _Run:
         sync = topics.get("/sync") or []
         self.t_sync = _times(sync)
         self.rmse = _scalars(sync, "rmse")
-        self.sync_xy = np.array([_xy_from_n(m.get("n")) for m in sync]).reshape(-1, 2)
+        self.sync_xy = _xy_from_n(_n_rows(sync))
         plan = topics.get("/icr/plan") or []
         self.t_plan = _times(plan)
-        self.plan_xy = np.array([_msg_xy(m) for m in plan]).reshape(-1, 2)
+        self.plan_xy = _msg_xy(plan)
 
         forces = topics.get("/contact/forces") or []
         self.t_force = _times(forces)
@@ -284,7 +317,7 @@ class _Run:
         seq_events = [e for e in seq_events if isinstance(e, dict)]
         if events:
             self.t_events = _times(events)
-            self.targets = np.array([_msg_xy(m) for m in events]).reshape(-1, 2)
+            self.targets = _msg_xy(events)
             modes = [str(m.get("mode") or "") for m in events]
         else:
             self.t_events = _times(seq_events)
@@ -292,7 +325,7 @@ class _Run:
             modes = [""] * len(seq_events)
         if not self.targets.size:
             target_msgs = topics.get("/icr/target") or []
-            self.targets = np.array([_msg_xy(m) for m in target_msgs]).reshape(-1, 2)
+            self.targets = _msg_xy(target_msgs)
             modes = [""] * len(self.targets)
         self.t_events = self.t_events[np.isfinite(self.t_events)]
         seq_mode = str(self.sequence.get("mode") or "")
@@ -379,6 +412,18 @@ _TOPICS = (
 )
 
 
+#: The fields of the large topics that the figures use: the reader keeps them as arrays
+#: (``logio.MessageTable``), so memory grows with the log only by these arrays.
+_FIELDS = {
+    "/steering/actual": ("t", "angle"),
+    "/steering/measured": ("t", "angle"),
+    "/sync": ("t", "rmse", "n"),
+    "/icr/plan": ("t", "x", "y", "n"),
+    "/contact/forces": ("t", "lateral"),
+    "/icr/target": ("t", "x", "y", "n"),
+}
+
+
 def _load(path: Path) -> _Run:
     from icrsync_cli.logs.logio import LogError, read_log
 
@@ -386,7 +431,7 @@ def _load(path: Path) -> _Run:
     try:
         # A truncated log is plotted as far as it goes; its LogTruncatedWarning is
         # left to the caller (the CLI reports it).
-        data = read_log(path, topics=_TOPICS)  # decode only what the figures use
+        data = read_log(path, topics=_TOPICS, fields=_FIELDS)  # only what the figures use
     except FileNotFoundError as e:
         raise PlotError(f"{path}: no such log file") from e
     except LogError as e:

@@ -1,0 +1,78 @@
+"""Reading a log for `icrsync plot` streams it into arrays: memory grows with the log's
+length only by the arrays the figures need, at most twice their size, not by decoded
+JSON objects (a list of dicts costs about ten times the arrays)."""
+
+from __future__ import annotations
+
+import json
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from icrsync_cli.logs.logio import LogWriter, MessageTable, read_log
+from icrsync_cli.report import plotting
+
+WHEELS = 6
+ARRAYS = ("t_angle", "angle", "t_sync", "rmse", "sync_xy")
+
+
+def _log(path, periods: int):
+    meta = {"controller": "sm", "wheels": json.dumps([f"W{i}" for i in range(WHEELS)])}
+    with LogWriter(path, meta) as w:
+        for k in range(periods):
+            t = k * 0.2
+            angle = [0.001 * ((7 * k + i) % 97) for i in range(WHEELS)]
+            w.write("/steering/actual", t, {"t": t, "angle": angle, "rate": angle})
+            w.write("/sync", t, {"t": t, "n": [0.1, 0.2, 1.0], "rmse": 0.001 * (k % 13)})
+    return path
+
+
+def _load(path) -> tuple[int, int, int]:
+    """Peak bytes allocated while ``plot`` loads a log, bytes of the arrays the reader
+    returns (the fields the figures use, and the log times), and of the figures' own."""
+    tracemalloc.start()
+    try:
+        run = plotting._load(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    data = read_log(path, topics=plotting._TOPICS, fields=plotting._FIELDS)
+    read = sum(t.nbytes + t.log_times.nbytes for t in data.topics.values() if len(t))
+    return peak, read, sum(getattr(run, name).nbytes for name in ARRAYS)
+
+
+def test_plot_memory_grows_only_by_the_arrays(tmp_path):
+    short, long = _log(tmp_path / "short.mcap", 1_000), _log(tmp_path / "long.mcap", 10_000)
+    peak_short, read_short, figure_short = _load(short)
+    peak_long, read_long, figure_long = _load(long)
+    assert figure_long > 9 * figure_short
+    grown, needed = peak_long - peak_short, read_long - read_short
+    assert grown <= 2 * needed, (grown, needed, figure_long - figure_short)
+
+
+def test_a_message_table_reads_like_the_decoded_messages(tmp_path):
+    """The arrays hold what the dicts hold: nulls, missing fields, wider and narrower
+    lists, strings and a log whose messages are out of time order."""
+    path = tmp_path / "odd.mcap"
+    messages = [
+        (2.0, {"t": 2.0, "angle": [1.0, None, 3.0], "x": 1, "mode": "a"}),
+        (1.0, {"t": 1.0, "angle": [4.0, 5.0, 6.0], "x": None}),
+        (3.0, {"t": 3.0, "angle": [7.0, 8.0], "mode": None}),
+        (4.0, {"t": 4.0, "angle": None, "x": True, "mode": "b"}),
+    ]
+    with LogWriter(path, {"a": "b"}) as w:
+        w.register("/odd", "odd", {"type": "object"})
+        for t, m in messages:
+            w.write("/odd", t, m)
+    fields = ("t", "angle", "x", "mode", "absent")
+    table = read_log(path, fields={"/odd": fields}).topics["/odd"]
+    dicts = read_log(path).topics["/odd"]
+    assert isinstance(table, MessageTable) and len(table) == len(dicts) == 4
+    for row, msg in zip(table, dicts, strict=True):
+        assert {f: row.get(f) for f in fields} == {f: msg.get(f) for f in fields}
+    np.testing.assert_array_equal(table.column("t"), [1.0, 2.0, 3.0, 4.0])
+    assert table.column("mode") is None  # strings are not numbers
+    assert np.isnan(table.column("absent")).all()
+    with pytest.raises(IndexError):
+        table[4]
