@@ -9,6 +9,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from icrsync_cli.logs.logio import LogWriter, MessageTable, read_log
 from icrsync_cli.report import plotting
@@ -76,3 +77,61 @@ def test_a_message_table_reads_like_the_decoded_messages(tmp_path):
     assert np.isnan(table.column("absent")).all()
     with pytest.raises(IndexError):
         table[4]
+
+
+def _with_claimed_counts(src, dst, count: int):
+    """``src`` with every channel's message count in its statistics set to ``count``
+    (in place; the summary CRC is cleared, 0 meaning none)."""
+    raw = bytearray(src.read_bytes())
+    footer = len(raw) - 8 - 20  # the footer's fields: summary start, offsets, CRC
+    at = int.from_bytes(raw[footer : footer + 8], "little")
+    raw[footer + 16 : footer + 20] = bytes(4)
+    while raw[at] != 0x0B:  # the Statistics record
+        at += 9 + int.from_bytes(raw[at + 1 : at + 9], "little")
+    entries = at + 9 + 42  # past opcode, length and the fixed fields
+    size = int.from_bytes(raw[entries : entries + 4], "little")
+    for k in range(entries + 4, entries + 4 + size, 10):
+        raw[k + 2 : k + 10] = count.to_bytes(8, "little")
+    dst.write_bytes(bytes(raw))
+    return dst
+
+
+def test_a_log_that_claims_huge_counts_does_not_make_the_reader_allocate(tmp_path):
+    """Statistics claiming 2**62 messages a channel: the arrays follow the messages
+    actually read, not the claim."""
+    honest = _log(tmp_path / "honest.mcap", 500)
+    liar = _with_claimed_counts(honest, tmp_path / "liar.mcap", 2**62)
+    with open(liar, "rb") as f:
+        claimed = make_reader(f).get_summary().statistics.channel_message_counts
+    assert set(claimed.values()) == {2**62}
+    tracemalloc.start()
+    try:
+        data = read_log(liar, fields=plotting._FIELDS)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(data.topics["/steering/actual"]) == 500
+    assert peak < 8 << 20, peak
+
+
+def test_the_figures_get_the_same_arrays_as_from_the_decoded_messages(tmp_path):
+    """Every array a figure draws is the same whether the reader kept the messages as
+    dicts or as arrays (a field missing from ``plotting._FIELDS`` would show here)."""
+    from click.testing import CliRunner
+
+    from icrsync_cli.cli import main
+
+    seq = tmp_path / "s.yaml"
+    seq.write_text(
+        "name: s\nmode: point_turn\nduration: 6\nevents:\n  - {t: 1, icr: [1.0, 0.0], speed: 0.0}\n"
+    )
+    log = tmp_path / "s.mcap"
+    done = CliRunner().invoke(main, ["run", str(seq), "--out", str(log)])
+    assert done.exit_code == 0, done.output
+    tables = plotting._load(log)
+    dicts = plotting._Run(log, read_log(log, topics=plotting._TOPICS))
+    arrays = {k: v for k, v in vars(dicts).items() if isinstance(v, np.ndarray)}
+    assert {"angle", "rate", "rmse", "sync_xy", "lateral"} <= set(arrays)
+    for name, expected in arrays.items():
+        np.testing.assert_array_equal(getattr(tables, name), expected, err_msg=name)
+    assert np.isfinite(tables.rate).any()

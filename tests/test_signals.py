@@ -171,14 +171,27 @@ def _signal_after_handlers(proc, delay: float, signum, early: list) -> None:
         proc.send_signal(signum)
 
 
+@pytest.fixture(scope="module")
+def point_turn_log(tmp_path_factory, point_turn_file) -> Path:
+    from click.testing import CliRunner
+
+    from icrsync_cli.cli import main
+
+    out = tmp_path_factory.mktemp("log") / "pt.mcap"
+    assert CliRunner().invoke(main, ["run", str(point_turn_file), "--out", str(out)]).exit_code == 0
+    return out
+
+
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
-@pytest.mark.parametrize("command", ["run", "compare", "sweep"])
-def test_a_signal_at_any_moment_of_start_up(tmp_path, point_turn_file, command):
+@pytest.mark.parametrize("command", ["run", "compare", "sweep", "plot", "rerun"])
+def test_a_signal_at_any_moment_of_start_up(tmp_path, point_turn_file, command, request):
     """Through the console script, from the moment its handlers are in place: 130/143,
     one line, no traceback, and any log that exists is finished. The processes run side
     by side, each with its own delay and signal."""
     exe = _console_script(tmp_path)
     delays = START_UP_DELAYS if command == "run" else START_UP_DELAYS[::2]
+    log = request.getfixturevalue("point_turn_log") if command in ("plot", "rerun") else None
+    delays = delays[::2] if log else delays
     procs = []
     for k, delay in enumerate(delays):
         work = tmp_path / f"w{k}"
@@ -189,6 +202,8 @@ def test_a_signal_at_any_moment_of_start_up(tmp_path, point_turn_file, command):
             + ["--out-dir", str(work)],
             "sweep": ["sweep", str(point_turn_file), "--runs", "4", "--workers", "1"]
             + ["--out", str(work / "rows.csv"), "--logs", str(work / "logs")],
+            "plot": ["plot", str(log), "--out-dir", str(work / "figures")],
+            "rerun": ["rerun", str(log), "--out", str(work / "again.mcap")],
         }[command]
         signum = (signal.SIGINT, signal.SIGTERM)[k % 2]
         proc = _start([*exe, *args], work)
@@ -204,8 +219,8 @@ def test_a_signal_at_any_moment_of_start_up(tmp_path, point_turn_file, command):
         assert "Traceback" not in stderr, stderr
         assert [ln for ln in stderr.splitlines() if ln.strip()], stderr
         assert all("interrupted" in ln for ln in stderr.splitlines() if ln.strip()), stderr
-        for log in work.rglob("*.mcap"):
-            assert _finished(log), log
+        for written in work.rglob("*.mcap"):
+            assert _finished(written), written
         assert not list(work.rglob(".*.part"))
 
 

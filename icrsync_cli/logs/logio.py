@@ -1237,9 +1237,13 @@ def _scan(f: io.BufferedReader, out: _Collector) -> bool:
     return complete
 
 
+_MAX_HINT = 4_000_000  # rows preallocated at most on a log's word (twice the period bound)
+
+
 def _message_counts(f: io.BufferedReader, size: int) -> dict[str, int]:
-    """Messages per topic from a finished file's statistics (capacity hints only: a
-    hint larger than the file could hold is ignored, and the arrays grow if needed)."""
+    """Messages per topic from a finished file's statistics: capacity hints only, and
+    a log's word is not trusted beyond its size (at most one row a byte of the file, at
+    most :data:`_MAX_HINT`); the arrays grow if the hint was short."""
     try:
         if size < 2 * len(_MAGIC):
             return {}
@@ -1251,12 +1255,12 @@ def _message_counts(f: io.BufferedReader, size: int) -> dict[str, int]:
         if summary is None or summary.statistics is None:
             return {}
         most = sum(min(c.uncompressed_size, MAX_CHUNK_BYTES) for c in summary.chunk_indexes)
-        most //= 31  # a Message record is at least 31 bytes
+        most = min(most // 31, size, _MAX_HINT)  # a Message record is at least 31 bytes
         counts = {}
         for cid, n in summary.statistics.channel_message_counts.items():
             ch = summary.channels.get(cid)
             if ch is not None and 0 < n <= most:
-                counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
+                counts[ch.topic] = min(most, counts.get(ch.topic, 0) + int(n))
         return counts
     except Exception:  # a damaged summary gives no hints
         return {}

@@ -415,8 +415,8 @@ _TOPICS = (
 #: The fields of the large topics that the figures use: the reader keeps them as arrays
 #: (``logio.MessageTable``), so memory grows with the log only by these arrays.
 _FIELDS = {
-    "/steering/actual": ("t", "angle"),
-    "/steering/measured": ("t", "angle"),
+    "/steering/actual": ("t", "angle", "rate"),
+    "/steering/measured": ("t", "angle", "rate"),
     "/sync": ("t", "rmse", "n"),
     "/icr/plan": ("t", "x", "y", "n"),
     "/contact/forces": ("t", "lateral"),
