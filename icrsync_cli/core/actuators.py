@@ -249,6 +249,54 @@ def ramp_command(
     return np.clip(omega_c, -limits.max_rate, limits.max_rate)
 
 
+def tracking_command(
+    delta_s: np.ndarray,
+    omega_n: np.ndarray,
+    plan_rate: np.ndarray,
+    plan_rate_next: np.ndarray,
+    limits: SteeringLimits,
+    T: float,
+) -> np.ndarray:
+    """Speed command that tracks a planned angle path without a period-2 oscillation.
+
+    Eq. 9 alone (:func:`ramp_command`) lands on the next planned angle every period,
+    but the speed error it leaves grows by the factor ``-ρ/(1-ρ)`` per period, where
+    ``ρ = |Δr| / (A_max T)`` is the plan's speed change over the period relative to the
+    most the drive can change: beyond ``ρ = 1/2`` (a planned deceleration above
+    ``A_max/2``) the loop rings period by period. This command blends eq. 9 with the
+    speed the drive holds on the plan in steady state,
+    ``c* = r_next - Δr (1-ρ) / 2`` (the ramp then covers the planned step exactly),
+    as ``c = c* + (1-ρ)(ω_eq9 - c*)``: the same landing in steady state and, to first
+    order, a deadbeat error loop for every ``ρ < 1`` (docs/theory.md §6). It is then
+    kept within the speeds reachable in one period and ``±Omega_max``.
+
+    Parameters
+    ----------
+    delta_s : (N,) ndarray
+        Angle to cover in the next period (planned angle minus current angle), rad.
+    omega_n : (N,) ndarray
+        Current speed of each unit's ramp, rad/s.
+    plan_rate, plan_rate_next : (N,) ndarray
+        Planned steering rates at the start and the end of the period, rad/s.
+    limits : SteeringLimits
+    T : float
+        Period, s.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Commanded speeds, rad/s.
+    """
+    eq9 = ramp_command(delta_s, omega_n, limits, T)
+    change = plan_rate_next - plan_rate
+    rho = np.minimum(np.abs(change) / (limits.max_accel * T), 1.0)
+    steady = plan_rate_next - 0.5 * change * (1.0 - rho)
+    command = steady + (1.0 - rho) * (eq9 - steady)
+    reach = limits.max_accel * T
+    command = np.clip(command, omega_n - reach, omega_n + reach)
+    return np.clip(command, -limits.max_rate, limits.max_rate)
+
+
 def _ramp_command_scalar(ds: float, wn: float, Am: float, Om: float, T: float) -> float:
     """``ramp_command`` of one wheel on floats."""
     excess = ds - wn * T

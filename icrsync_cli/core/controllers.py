@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import ramp_command
+from .actuators import tracking_command
 from .estimation import DriveObserver
 from .model import POINT_TURN, Rover
 from .tracking import IcrTracker
@@ -646,7 +646,14 @@ class SynchronizedController:
         planned = kin.planned_angles(self.positions, q_next, self.chart, angle_now, self.limits)
         # A deactivated wheel keeps following the plan, so that one which recovers
         # can agree with the estimate again (a blocked one cannot).
-        rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, T)
+        rate = tracking_command(
+            planned - angle_now,
+            self.observer.profile_rate,
+            kin.jacobian(self.positions, state.q, self.chart) @ state.qdot,
+            kin.jacobian(self.positions, q_next, self.chart) @ qdot_next,
+            self.limits,
+            T,
+        )
         if not all_active:
             back = catch_up_command(planned - angle_now, self.limits, self.options.braking)
             rate = np.where(self.active, rate, back)
