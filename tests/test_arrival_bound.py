@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
@@ -117,6 +117,8 @@ def test_either_representative_and_the_stop():
     om=st.floats(0.05, 0.5),
     acc=st.floats(0.02, 0.3),
 )
+@example(d=0.0, v_frac=-0.5, om=0.16, acc=0.0302)  # inside a band already: 0, not 2|v|/A
+@example(d=-0.0, v_frac=-0.5, om=0.16, acc=0.0302)
 def test_time_to_reach_is_the_band_time_with_any_end_speed(d, v_frac, om, acc):
     """``time_to_reach`` (a stop, a fault) is ``time_into_band`` with rest rate Ω."""
     v0 = v_frac * om

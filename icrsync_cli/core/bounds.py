@@ -125,7 +125,9 @@ def time_to_reach(distance, rate, max_rate, max_accel):
     v = np.asarray(rate, dtype=float)
     om = np.asarray(max_rate, dtype=float)
     acc = np.asarray(max_accel, dtype=float)
-    sgn = np.where(d != 0.0, np.sign(d), 1.0)
+    # At the target already (d = 0), as in time_into_band: the rate's own sign, so a
+    # moving wheel is not taken to be moving away from where it is.
+    sgn = np.where(d != 0.0, np.sign(d), np.where(v >= 0.0, 1.0, -1.0))
     u = np.clip(sgn * v, -om, om)
     away = np.maximum(-u, 0.0)
     w = np.maximum(u, 0.0)  # speed toward it after any braking is 0 or u
