@@ -135,3 +135,40 @@ def test_the_figures_get_the_same_arrays_as_from_the_decoded_messages(tmp_path):
     for name, expected in arrays.items():
         np.testing.assert_array_equal(getattr(tables, name), expected, err_msg=name)
     assert np.isfinite(tables.rate).any()
+
+
+def test_a_chunk_of_many_tiny_messages_is_read_one_record_at_a_time(tmp_path):
+    """100,000 empty messages on a topic plot does not draw, in one uncompressed chunk:
+    reading holds the chunk, not 100,000 record objects at once (those would take
+    about ten times the chunk)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message
+
+    builder = RecordBuilder()
+    Header(profile="", library="hostile").write(builder)
+    inner = RecordBuilder()
+    Channel(id=1, topic="/noise", message_encoding="json", schema_id=0, metadata={}).write(inner)
+    Message(channel_id=1, log_time=0, data=b"{}", publish_time=0, sequence=0).write(inner)
+    one = inner.end()
+    header, record = one[: len(one) - 33], one[len(one) - 33 :]
+    records = header + record * 100_000
+    Chunk(
+        compression="",
+        data=records,
+        message_start_time=0,
+        message_end_time=0,
+        uncompressed_crc=0,
+        uncompressed_size=len(records),
+    ).write(builder)
+    DataEnd(data_section_crc=0).write(builder)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    log = tmp_path / "tiny.mcap"
+    log.write_bytes(b"\x89MCAP0\r\n" + builder.end() + b"\x89MCAP0\r\n")
+    tracemalloc.start()
+    try:
+        data = read_log(log, topics=plotting._TOPICS, fields=plotting._FIELDS)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert not data.truncated and "/noise" not in data.topics
+    assert peak < 3 * len(records) + (2 << 20), (peak, len(records))

@@ -1167,7 +1167,7 @@ def _inflate(chunk: Chunk, path: Path) -> bytes:
             with lz4.frame.open(io.BytesIO(chunk.data), "rb") as reader:
                 data = _read_at_most(reader.read, declared)
         else:
-            data = bytes(chunk.data)
+            data = chunk.data
     except Exception as e:  # zstd/lz4 errors on damaged data
         raise _Damaged(str(e)) from None
     if len(data) > declared:
