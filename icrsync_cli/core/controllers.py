@@ -552,7 +552,8 @@ class SynchronizedController:
 
     Each period: potential field (eq. 7, point-turn only) → nested P-controller
     (eq. 8) → saturation to the feasible ICR accelerations (eq. 4-6, docs/theory.md §4) →
-    bilinear integration → planned angles (eq. 1-2) → ramp commands (eq. 9).
+    bilinear integration → planned angles (eq. 1-2) → ramp commands (eq. 9, made
+    deadbeat by ``actuators.tracking_command``).
 
     The ICR state fed back is the controller's own plan until an estimator is
     attached; the drives' current angles come from a ``DriveObserver``.
