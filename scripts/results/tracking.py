@@ -73,9 +73,12 @@ def consistency(ctx) -> str:
     )
 
 
+def _tag(name: str, controller: str, scale: int, estimator: bool) -> str:
+    return f"{name}_{controller}_{'est' if estimator else 'noest'}_n{scale}"
+
+
 def _sweep_rows(name: str, controller: str, scale: int, estimator: bool) -> list[dict]:
-    tag = f"{name}_{controller}_{'est' if estimator else 'noest'}_n{scale}"
-    path = SWEEP_DIR / f"{tag}.csv"
+    path = SWEEP_DIR / f"{_tag(name, controller, scale, estimator)}.csv"
     if not path.exists():
         from icrsync_cli.sweep import SweepPlan, execute_sweep, write_rows
 
@@ -83,7 +86,8 @@ def _sweep_rows(name: str, controller: str, scale: int, estimator: bool) -> list
         options = {} if estimator else {"estimator": False}
         plan = SweepPlan(sequence, rover, [controller], SWEEP_RUNS, [], 0, options=options)
         SWEEP_DIR.mkdir(parents=True, exist_ok=True)
-        write_rows(execute_sweep(plan, 1), path)
+        workers = int(os.environ.get("ICRSYNC_SWEEP_WORKERS", "2"))
+        write_rows(execute_sweep(plan, workers), path)
     with path.open(newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))
 
@@ -92,50 +96,61 @@ def _values(rows: list[dict], key: str) -> list[float]:
     return [float(r[key]) for r in rows if r.get(key) not in (None, "")]
 
 
-def _ci(values: list[float]) -> str:
+def _ci(values: list[float], digits: int = 5) -> str:
     mean, half = mean_ci95(values)
-    return f"{mean:.5f}° ± {half:.5f}°"
+    return f"{mean:.{digits}f}° ± {half:.{digits}f}°"
 
 
 def available(name: str, controller: str, scale: int, estimator: bool) -> bool:
-    tag = f"{name}_{controller}_{'est' if estimator else 'noest'}_n{scale}"
-    return (SWEEP_DIR / f"{tag}.csv").exists()
+    return (SWEEP_DIR / f"{_tag(name, controller, scale, estimator)}.csv").exists()
+
+
+def _cells():
+    """Every (noise scale, sequence, controller) cell, ``sm`` first (it is cheaper)."""
+    for controller in ("sm", "to"):
+        for scale in NOISE_SCALES:
+            for name in SWEEP_FILES:
+                yield scale, name, controller
+
+
+def _paired(est: list[dict], plain: list[dict]) -> str:
+    """Mean and 95% interval of the per-seed difference EKF minus ``--no-estimator``."""
+    by_run = {r["run"]: float(r["rmse_mean_deg"]) for r in plain if r.get("rmse_mean_deg")}
+    diff = [float(r["rmse_mean_deg"]) - by_run[r["run"]] for r in est if r["run"] in by_run]
+    return _ci(diff) if diff else "–"
 
 
 @section("tracking_sweeps")
 def sweeps(ctx) -> str:
+    cached = bool(os.environ.get("ICRSYNC_SWEEPS_CACHED"))
     rows = []
-    for scale in NOISE_SCALES:
-        for name in SWEEP_FILES:
-            for controller in ("sm", "to"):
-                if os.environ.get("ICRSYNC_SWEEPS_CACHED") and not available(
-                    name, controller, scale, True
-                ):
-                    continue
-                est = _sweep_rows(name, controller, scale, True)
-                rmse = _values(est, "rmse_mean_deg")
-                final = _values(est, "final_error_deg")
-                deact = sum(1 for v in _values(est, "deactivations_count") if v > 0)
-                if os.environ.get("ICRSYNC_SWEEPS_CACHED") and not available(
-                    name, controller, scale, False
-                ):
-                    plain = "–"
-                else:
-                    plain_rows = _sweep_rows(name, controller, scale, False)
-                    plain = _ci(_values(plain_rows, "rmse_mean_deg"))
-                rows.append(
-                    [
-                        f"{scale}×",
-                        name,
-                        controller,
-                        str(len(est)),
-                        _ci(rmse),
-                        plain,
-                        str(deact),
-                        f"{max(rmse):.4f}°",
-                        f"{max(final):.3f}°",
-                    ]
-                )
+    for scale, name, controller in _cells():
+        if cached and not available(name, controller, scale, True):
+            continue
+        est = _sweep_rows(name, controller, scale, True)
+        rmse = _values(est, "rmse_mean_deg")
+        final = _values(est, "final_error_deg")
+        deact = sum(1 for v in _values(est, "deactivations_count") if v > 0)
+        plain, diff = "–", "–"
+        if not cached or available(name, controller, scale, False):
+            plain_rows = _sweep_rows(name, controller, scale, False)
+            plain = _ci(_values(plain_rows, "rmse_mean_deg"))
+            diff = _paired(est, plain_rows)
+        rows.append(
+            [
+                f"{scale}×",
+                name,
+                controller,
+                str(len(est)),
+                _ci(rmse),
+                plain,
+                diff,
+                str(deact),
+                f"{max(rmse):.4f}°",
+                f"{max(final):.3f}°",
+            ]
+        )
+    rows.sort(key=lambda r: (r[0], SWEEP_FILES.index(r[1]), r[2]))
     head = [
         "noise",
         "sequence",
@@ -143,6 +158,7 @@ def sweeps(ctx) -> str:
         "runs",
         "RMSE mean, EKF (mean ± 95% CI)",
         "RMSE mean, `--no-estimator`",
+        "EKF − `--no-estimator`, same seeds",
         "runs with a deactivation",
         "largest run RMSE mean",
         "largest final error",
@@ -150,6 +166,6 @@ def sweeps(ctx) -> str:
     return (
         f"`icrsync sweep SEQUENCE --runs {SWEEP_RUNS}` (seed 0) per controller, with and "
         f"without `--no-estimator`; noise 1× is {NOISE.angle_noise} rad / "
-        f"{NOISE.rate_noise} rad/s (1 σ). RMSE of the *true* angles, degrees.\n\n"
-        + md_table(head, rows)
+        f"{NOISE.rate_noise} rad/s (1 σ). RMSE of the *true* angles, degrees; the "
+        "difference column pairs the runs of the same seed.\n\n" + md_table(head, rows)
     )
