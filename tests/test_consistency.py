@@ -2,7 +2,8 @@
 
 A reduced Monte Carlo of the one ``scripts/make_results.py`` runs for
 ``docs/results.md`` ("Tracking in the loop"): the same statistics on a 40 s slice of
-each Table I sequence, five seeds per mode, with the README's sensor noise.
+each Table I sequence, five seeds per mode, on the ideal plant with the README's
+sensor noise; every band is the one for five seeds.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ import math
 import numpy as np
 import pytest
 
-from icrsync_cli.core.consistency import monte_carlo, run_consistency
-from icrsync_cli.core.model import SensorNoise
+from icrsync_cli.core.consistency import IDEAL_PLANT_DOF, monte_carlo, run_consistency
+from icrsync_cli.core.estimation import chi2_band
+from icrsync_cli.core.model import Plant, SensorNoise
 from icrsync_cli.inputs.config import load_sequence
 
 NOISE = SensorNoise(angle_noise=0.0087, rate_noise=0.005)
@@ -42,6 +44,24 @@ def test_nis_is_inside_its_band(stats):
     lo, hi = nis["pooled_band"]
     assert lo <= nis["pooled"] <= hi, nis
     assert nis["inside"] == 1.0, nis
+
+
+def test_state_nees_is_inside_the_band_of_its_random_dof(stats):
+    """``eᵀ P⁻¹ e`` of the whole state ``[q, q̇]``, run-averaged and then averaged over
+    time, lies in the 95% band of the mean of five chi-square draws with the state's
+    random dof: 2 on the ideal plant, whose rates are the drives' known ramps."""
+    nees = stats["nees"]
+    assert nees["dof"] == IDEAL_PLANT_DOF == 2
+    assert nees["band"] == pytest.approx(chi2_band(2, len(SEEDS)))
+    lo, hi = nees["band"]
+    assert lo <= nees["mean"] <= hi, nees
+
+
+def test_the_rate_error_is_the_position_errors_response(stats):
+    """What the position error does not explain of the rate error stays under its
+    2-dof bound: the rate part of the covariance covers it (it is not a random dof)."""
+    rate = stats["nees_rate_given_position"]
+    assert 0.0 <= rate["mean"] <= rate["bound"], rate
 
 
 def test_position_nees_is_inside_its_band(stats):
@@ -79,3 +99,23 @@ def test_the_checks_catch_a_wrong_noise_model(root):
     ]
     nis = monte_carlo(runs)["nis"]
     assert nis["pooled"] > nis["pooled_band"][1], nis
+
+
+def test_the_checks_catch_rates_that_are_not_the_ramps(root):
+    """On a plant whose drives lag their ramps (0.05 s first-order rate loop, unknown to
+    the controller) the rates carry their own error: the part of the rate error the
+    position does not explain, and the whole NEES, leave their bands. The rank-2
+    reading of the NEES is a property of the ideal plant, not of the statistic."""
+    sequence, rover, _ = load_sequence(root / "sequences" / "point_turn.yaml")
+    sequence = dataclasses.replace(
+        sequence, events=tuple(e for e in sequence.events if e.t < 40.0), duration=40.0
+    )
+    believed = dataclasses.replace(rover, sensors=NOISE)
+    actual = dataclasses.replace(believed, plant=Plant(lag=0.05))
+    runs = [
+        run_consistency(actual, sequence, "sm", np.random.default_rng(s), believed=believed)
+        for s in range(2)
+    ]
+    mc = monte_carlo(runs)
+    assert mc["nees_rate_given_position"]["mean"] > mc["nees_rate_given_position"]["bound"], mc
+    assert mc["nees"]["mean"] > mc["nees"]["band"][1], mc

@@ -156,14 +156,32 @@ def run_consistency(
     )
 
 
-def monte_carlo(runs: list[RunConsistency], p: float = 0.95) -> dict:
+#: Random degrees of freedom of the filter's state in the loop on an ideal plant. The
+#: drives execute their ramps exactly, so the true wheel rates are known and the true
+#: ``q̇`` is a function of the true ``q``: of ``[q, q̇]`` only the chart point ``q``
+#: (2 components) is random (``docs/results.md``, "Tracking in the loop").
+IDEAL_PLANT_DOF = 2
+
+
+def monte_carlo(
+    runs: list[RunConsistency], p: float = 0.95, random_dof: int = IDEAL_PLANT_DOF
+) -> dict:
     """NEES, NIS and gate statistics over runs of the same sequence, with their bands.
 
-    * ``nees`` (4 dof) and ``nees_position`` (2 dof): the average over runs at each
-      period, then over time; ``band`` is that of the average of ``len(runs)``
-      chi-square draws, i.e. a run's time average counts as one draw (its errors are
-      correlated over the run); ``inside`` is the fraction of periods whose run
-      average lies in the band.
+    * ``nees``: ``ε = eᵀ P⁻¹ e`` of the whole state ``[q, q̇]``, averaged over runs at
+      each period, then over time. It splits exactly (Schur complement of ``P_qq``)
+      into ``ε_q = e_qᵀ P_qq⁻¹ e_q`` (``nees_position``) and the part of the rate
+      error the position error does not explain (``nees_rate_given_position``,
+      ``ε - ε_q``). It is judged with ``random_dof``, the number of random
+      components of the true state (``IDEAL_PLANT_DOF``): ``band`` is that of the
+      average of ``len(runs)`` chi-square(``random_dof``) draws, i.e. a run's time
+      average counts as one draw (its errors are correlated over the run); ``inside``
+      is the fraction of periods whose run average lies in the band.
+    * ``nees_position``: ``ε_q`` with its 2-dof band, the same way.
+    * ``nees_rate_given_position``: its mean; ``bound`` is the upper end of the
+      2-dof band: the rate part of ``P`` bounds an error that is not random only if
+      the mean stays below it (it does not when the plant's rates differ from the
+      drives' ramps).
     * ``nis``: per run, the NIS summed over time over the dof summed (white
       innovations: every sample counts); ``band`` is the per-run band of the run
       with the fewest dof, ``inside`` the fraction of runs in their own band, and
@@ -176,15 +194,28 @@ def monte_carlo(runs: list[RunConsistency], p: float = 0.95) -> dict:
     K = min(len(r.nis) for r in runs)
     R = len(runs)
     out = {"runs": R, "periods": K}
-    for key, sl, dof in (("nees", slice(0, 4), 4), ("nees_position", slice(0, 2), 2)):
-        eps = np.array([nees(r.error[:K, sl], 0.0, r.P[:K, sl, sl]) for r in runs])
+    full = np.array([nees(r.error[:K], 0.0, r.P[:K]) for r in runs])
+    position = np.array([nees(r.error[:K, :2], 0.0, r.P[:K, :2, :2]) for r in runs])
+    for key, eps, dof in (("nees", full, random_dof), ("nees_position", position, 2)):
         avg = eps.mean(axis=0)
         lo, hi = chi2_band(dof, R, p)
         out[key] = {
             "mean": float(avg.mean()),
+            "dof": dof,
             "band": [lo, hi],
             "inside": float(np.mean((avg >= lo) & (avg <= hi))),
         }
+    out["nees_rate_given_position"] = {
+        "mean": float((full - position).mean()),
+        "bound": chi2_band(2, R, p)[1],
+    }
+    out["nis"] = _nis(runs, p)
+    out["gate"] = _gate_rates(runs)
+    return out
+
+
+def _nis(runs: list[RunConsistency], p: float) -> dict:
+    """Per-run and pooled time-averaged NIS with their chi-square bands."""
     # An update followed by a re-initialization reports no NIS (dof 0).
     runs_nis = [np.where(r.dof > 0, r.nis, 0.0) for r in runs]
     per_run = np.array([n.sum() / r.dof.sum() for n, r in zip(runs_nis, runs, strict=True)])
@@ -192,17 +223,15 @@ def monte_carlo(runs: list[RunConsistency], p: float = 0.95) -> dict:
     bands = [(lo / r.dof.sum(), hi / r.dof.sum()) for (lo, hi), r in zip(bands, runs, strict=True)]
     inside = np.mean([lo <= v <= hi for v, (lo, hi) in zip(per_run, bands, strict=True)])
     fewest = int(np.argmin([r.dof.sum() for r in runs]))
-    pooled = chi2_band(int(sum(r.dof.sum() for r in runs)), 1, p)
     total = sum(r.dof.sum() for r in runs)
-    out["nis"] = {
+    pooled = chi2_band(int(total), 1, p)
+    return {
         "mean": float(per_run.mean()),
         "band": list(bands[fewest]),
         "inside": float(inside),
         "pooled": float(sum(n.sum() for n in runs_nis) / total),
         "pooled_band": [pooled[0] / total, pooled[1] / total],
     }
-    out["gate"] = _gate_rates(runs)
-    return out
 
 
 def _gate_rates(runs: list[RunConsistency], window: int = 10) -> dict:

@@ -44,15 +44,17 @@ def consistency(ctx) -> str:
         runs = [run_consistency(rover, sequence, "sm", np.random.default_rng(s)) for s in seeds]
         mc = monte_carlo(runs)
         nis, pos, full, gate = mc["nis"], mc["nees_position"], mc["nees"], mc["gate"]
+        rate = mc["nees_rate_given_position"]
         rows.append(
             [
                 name,
                 str(mc["runs"]),
                 f"{nis['pooled']:.4f} [{nis['pooled_band'][0]:.4f}, {nis['pooled_band'][1]:.4f}]",
                 f"{nis['inside']:.0%}",
-                f"{pos['mean']:.2f} [{pos['band'][0]:.2f}, {pos['band'][1]:.2f}]",
-                f"{pos['inside']:.0%}",
                 f"{full['mean']:.2f} [{full['band'][0]:.2f}, {full['band'][1]:.2f}]",
+                f"{full['inside']:.0%}",
+                f"{pos['mean']:.2f} [{pos['band'][0]:.2f}, {pos['band'][1]:.2f}]",
+                f"{rate['mean']:.4f} (≤ {rate['bound']:.2f})",
                 f"{gate['alpha_0.01']:.4f} / {gate['alpha_0.001']:.5f} ({gate['windows']})",
             ]
         )
@@ -61,15 +63,16 @@ def consistency(ctx) -> str:
         "seeds",
         "NIS / dof, pooled [95% band]",
         "runs inside their NIS band",
-        "position NEES (2 dof) [95% band]",
+        f"NEES of [q, q̇], {full['dof']} random dof [95% band]",
         "periods inside",
-        "NEES (4 dof) [95% band]",
+        "of which position, 2 dof [95% band]",
+        "rate error beyond the position's (bound)",
         "gate exceedances at α = 0.01 / 0.001 (windows)",
     ]
     return (
-        f"`sm` in the loop, noise {NOISE.angle_noise} rad / {NOISE.rate_noise} rad/s, "
-        f"seeds 0–{seeds.stop - 1}, every period after the first "
-        "(`icrsync_cli.core.consistency`).\n\n" + md_table(head, rows)
+        f"`sm` in the loop on the ideal plant (no process noise), sensor noise "
+        f"{NOISE.angle_noise} rad / {NOISE.rate_noise} rad/s, seeds 0–{seeds.stop - 1}, "
+        "every period after the first (`icrsync_cli.core.consistency`).\n\n" + md_table(head, rows)
     )
 
 
