@@ -125,10 +125,13 @@ def _paired(est: list[dict], plain: list[dict]) -> str:
 
 @section("tracking_sweeps")
 def sweeps(ctx) -> str:
+    # With ICRSYNC_SWEEPS_CACHED set, only the sweeps already in SWEEP_DIR are used;
+    # a cell without one is listed as not run.
     cached = bool(os.environ.get("ICRSYNC_SWEEPS_CACHED"))
     rows = []
     for scale, name, controller in _cells():
         if cached and not available(name, controller, scale, True):
+            rows.append([f"{scale}×", name, controller, "0", "not run", *["–"] * 5])
             continue
         est = _sweep_rows(name, controller, scale, True)
         rmse = _values(est, "rmse_mean_deg")
