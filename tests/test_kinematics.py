@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
@@ -329,13 +329,22 @@ def test_fit_icr_recovers_exact_icr_exomars(n_true):
 def test_fit_icr_recovers_exact_icr_random(P, x, y, data):
     """docs/theory.md §9: LM recovers a random ICR from exact angles, cold and warm started."""
     n_true = kin.icr_to_n((x, y))
-    if not far_from_wheels(P, n_true):
-        return
+    assume(far_from_wheels(P, n_true))
     s = kin.steering_angles_from_n(P, n_true)
     cold = kin.fit_icr(P, s)
     assert angle_between(cold, n_true) < 1e-8
     offset = np.array(data.draw(st.tuples(*[st.floats(-0.03, 0.03)] * 3)))
-    warm = kin.fit_icr(P, s, n0=n_true + offset, iterations=50)
+    n0 = n_true + offset
+    # A warm start is a local start. Wheel i's angle is undefined at the wheel and
+    # turns through pi around it, so its wrapped residual splits the ICR plane into
+    # basins that meet at the wheels, and the cost can have a local minimum on the far
+    # side of a wheel. An offset dn moves the ICR c = (n_x, n_y) / n_z by up to
+    # |dn| (1 + |c|^2) to first order (0.47 m at c = (-2, -2)), which can carry it past
+    # a wheel 0.18 m from the true ICR. So the claim holds for warm starts nearer the
+    # ICR than half its distance to the nearest wheel (cold starts are not restricted).
+    shift = np.hypot(*(n0[:2] / n0[2] - n_true[:2] / n_true[2]))
+    assume(shift < 0.5 * float(np.min(np.hypot(*(P - n_true[:2] / n_true[2]).T))))
+    warm = kin.fit_icr(P, s, n0=n0, iterations=50)
     assert angle_between(warm, n_true) < 1e-8
 
 

@@ -23,10 +23,19 @@ def _reach(p, u0, uf, om, acc):
     """Least time to cover ``p >= 0`` going from speed ``u0 >= 0`` to ``uf >= 0``.
 
     Accelerate, cruise at ``om`` if the peak ``sqrt(A p + (u0² + uf²) / 2)`` exceeds
-    it, decelerate (the classic trapezoid); valid when ``p`` allows both ramps.
+    it, decelerate (the classic trapezoid); valid when ``p`` allows both ramps, so
+    that ``peak >= max(u0, uf)``. The triangle's two ramps ``peak - u0`` and
+    ``peak - uf`` are taken as quotients (no cancellation when ``p`` is tiny) and the
+    time is at least ``|u0 - uf| / A`` (no speed change is faster), which also holds
+    where ``u0²`` underflows (speeds below about 1e-154): the time stays ``>= 0``.
     """
-    peak = np.sqrt(np.maximum(acc * p + 0.5 * (u0 * u0 + uf * uf), 0.0))
-    triangle = (2.0 * peak - u0 - uf) / acc
+    ap = np.maximum(acc * p, 0.0)
+    peak = np.hypot(np.sqrt(ap), np.hypot(u0, uf) / math.sqrt(2.0))
+    peak = np.maximum(peak, np.maximum(u0, uf))
+    tiny = np.finfo(float).tiny
+    rise = (ap + 0.5 * (uf - u0) * (uf + u0)) / np.maximum(peak + u0, tiny)
+    fall = (ap + 0.5 * (u0 - uf) * (u0 + uf)) / np.maximum(peak + uf, tiny)
+    triangle = np.maximum(rise + fall, np.abs(u0 - uf)) / acc
     cruise = p - (2.0 * om * om - u0 * u0 - uf * uf) / (2.0 * acc)
     trapezoid = (2.0 * om - u0 - uf) / acc + cruise / om
     return np.where(peak <= om, triangle, trapezoid)
@@ -85,7 +94,7 @@ def time_into_band(distance, rate, max_rate, max_accel, band: float, rest_rate: 
             _reach(
                 np.maximum(p, 0.0),
                 w,
-                np.minimum(eps, np.sqrt(w * w + 2 * acc * np.maximum(p, 0.0))),
+                np.minimum(eps, np.hypot(w, np.sqrt(2 * acc * np.maximum(p, 0.0)))),
                 om,
                 acc,
             ),
@@ -133,7 +142,8 @@ def time_to_reach(distance, rate, max_rate, max_accel):
     w = np.maximum(u, 0.0)  # speed toward it after any braking is 0 or u
     Q = np.abs(d) + away * away / (2.0 * acc)
     ramp = (om * om - w * w) / (2.0 * acc)
-    short = (np.sqrt(w * w + 2.0 * acc * Q) - w) / acc
+    # sqrt(w² + 2AQ) - w as a quotient: no cancellation for small Q, no underflow of w².
+    short = 2.0 * Q / np.maximum(np.hypot(w, np.sqrt(2.0 * acc * Q)) + w, np.finfo(float).tiny)
     long = (om - w) / acc + (Q - ramp) / om
     return away / acc + np.where(Q <= ramp, short, long)
 

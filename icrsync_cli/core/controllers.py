@@ -433,14 +433,41 @@ def _least_violation(G: np.ndarray, h: np.ndarray, scale: np.ndarray) -> np.ndar
 # ---------------------------------------------------------------------------
 
 
+def repulsion_centre(y: float, frontiers: np.ndarray) -> float:
+    """The lateral line eq. 7's repulsion pushes a point-turn ICR toward, m.
+
+    In point-turn mode wheel i's frontier ``W_i = 0`` is the line ``y = y_i``. The
+    paper's ``f_r = (0, -epsilon y)`` pushes toward ``y = 0``, inside the strip
+    between the wheel rows. Outside the outermost frontiers it would pull the ICR
+    across them (and the wheels past their stops); there the centre is ``y`` itself:
+    no repulsion.
+
+    Parameters
+    ----------
+    y : float
+        The ICR's lateral position, m.
+    frontiers : (K,) ndarray
+        The wheels' lateral positions ``y_i``, m, sorted.
+    """
+    if y < float(frontiers[0]) or y > float(frontiers[-1]):
+        return y
+    return 0.0
+
+
 def potential_field(
-    q: np.ndarray, target_q: np.ndarray, epsilon: float, reference_distance: float
+    q: np.ndarray,
+    target_q: np.ndarray,
+    epsilon: float,
+    reference_distance: float,
+    centre: float | np.ndarray = 0.0,
 ) -> np.ndarray:
     """Artificial force ``f_p = f_a + f_r`` on the ICR in point-turn mode (eq. 7).
 
-    ``f_a = p̂ - p`` attracts to the target; ``f_r = (0, -epsilon y)`` pushes toward
-    the lateral centre and is reduced linearly with the distance to the target
-    (paper §II-B), reaching full strength at ``reference_distance``.
+    ``f_a = p̂ - p`` attracts to the target; ``f_r = (0, -epsilon (y - centre))``
+    pushes toward the lateral centre (``repulsion_centre``: 0 between the wheel rows,
+    the paper's case) and is reduced linearly with the
+    distance to the target (paper §II-B), reaching full strength at
+    ``reference_distance``.
 
     Parameters
     ----------
@@ -463,7 +490,7 @@ def potential_field(
     d = np.linalg.norm(f, axis=-1)
     scale = np.minimum(1.0, d / max(reference_distance, 1e-9))
     fr = np.zeros_like(q)
-    fr[..., 1] = -epsilon * q[..., 1] * scale
+    fr[..., 1] = -epsilon * (q[..., 1] - centre) * scale
     return f + fr
 
 
@@ -577,6 +604,7 @@ class SynchronizedController:
         self.target: Target | None = None
         self.target_q: np.ndarray | None = None
         self.reference_distance = 1.0
+        self._frontiers = np.unique(self.positions[:, 1])  # point turn: W_i = 0 at y_i
         self.route = kin.ROUTE_NEAREST
         self.observer: DriveObserver | None = None
         self._lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
@@ -743,7 +771,8 @@ class SynchronizedController:
         if self.mode == POINT_TURN:
             # potential_field (eq. 7) on scalars, the same operations
             scale = _min_nan(1.0, math.sqrt(d0 * d0 + d1 * d1) / max(self.reference_distance, 1e-9))
-            f0, f1 = d0 + 0.0, d1 + -self.gains.repulsion * q1 * scale  # f_a + f_r
+            centre = repulsion_centre(q1, self._frontiers)
+            f0, f1 = d0 + 0.0, d1 + -self.gains.repulsion * (q1 - centre) * scale  # f_a + f_r
         else:
             f0, f1 = d0, d1
         active = self.active

@@ -712,6 +712,12 @@ def target_candidates(n: np.ndarray, chart: str, q0: np.ndarray) -> list[np.ndar
     return out
 
 
+#: Least distance, m, at which an ICR path may pass a wheel (README, "Steering
+#: angles"): nearer, that wheel's axis turns by up to 180° within a few centimetres
+#: of ICR motion, faster than a steering unit can follow. ``to`` plans with the same
+#: margin (``TOOptions.wheel_margin``).
+WHEEL_CLEARANCE = 0.05
+
 #: What the run-time frontier guard did (``reachable_target``), for the log.
 ROUTE_NEAREST = "nearest"
 ROUTE_OTHER_WAY = "other_way"
@@ -776,9 +782,10 @@ def straight_path_problem(
     """Why the straight chart path ``q0 → q1`` cannot be steered, or ``None``.
 
     The wheels start at ``reference`` (their current angles, rad, (N,)). Refused
-    when the ICR passes the unisphere chart's pole (the rover centre) or over a
-    wheel (its angle is undefined there and its axis turns by pi: a frontier
-    crossing too), when some ``W_i`` changes sign (the frontier of wheel i: it would
+    when the ICR passes the unisphere chart's pole (the rover centre) or within
+    ``WHEEL_CLEARANCE`` of a wheel (over it the wheel's angle is undefined and its
+    axis turns by pi, a frontier crossing too; near it, by nearly pi within a few
+    centimetres of ICR motion), when some ``W_i`` changes sign (the frontier of wheel i: it would
     pass its ±90° stop) or when a wheel's angle, followed continuously from
     ``reference``, leaves ``[min_angle, max_angle]`` (README, "Steering angles").
 
@@ -802,11 +809,14 @@ def straight_path_problem(
     angles = continuous_angles(U, W, reference)
     if chart == UNISPHERE and np.any(np.abs(n[1:-1, 2]) > 1.0 - 1e-12):
         return "the path passes the unisphere chart's pole (the rover centre)", angles[-1]
-    wheel = _path_over_wheel(positions, U, W)
+    wheel, gap = _path_near_wheel(positions, U, W, n[:, 2])
     if wheel is not None:
+        # Rounded down, so that the distance printed is below the clearance.
+        where = "over" if gap == 0.0 else f"{math.floor(gap * 1e4) / 1e4:g} m from"
         return (
-            f"it passes over wheel {wheel}, whose axis would turn by 180° there "
-            "(a frontier crossing)"
+            f"it passes {where} wheel {wheel}, closer than the {WHEEL_CLEARANCE:g} m "
+            "clearance: that wheel's axis would have to turn by up to 180° while the ICR "
+            "passes it (add an event that goes around the wheel)"
         ), angles[-1]
     # A sample landing exactly on a frontier must not hide a crossing: compare the
     # signs of W_i where they are non-zero.
@@ -825,12 +835,22 @@ def straight_path_problem(
     return None, angles[-1]
 
 
-def _path_over_wheel(positions: np.ndarray, U: np.ndarray, W: np.ndarray) -> int | None:
-    """The first wheel whose position the sampled ICR path passes over, or None.
+def _path_near_wheel(
+    positions: np.ndarray, U: np.ndarray, W: np.ndarray, nz: np.ndarray
+) -> tuple[int | None, float]:
+    """The wheel the sampled ICR path passes closest to, if within ``WHEEL_CLEARANCE``.
 
     ``Z_i = W_i - i U_i`` is linear in ``n``, so between two samples it runs (to
-    second order) along the chord; the ICR meets wheel i where that chord passes
-    through 0. Checked per chord, so no sample needs to land on the wheel.
+    second order) along the chord; the closest approach to wheel i is the chord's
+    least ``|Z_i|``, in metres once divided by ``|n_z|`` there. Checked per chord, so
+    no sample needs to land near the wheel.
+
+    Returns
+    -------
+    wheel : int or None
+        The wheel passed closest, when closer than the clearance.
+    gap : float
+        Its closest approach, m (0 over the wheel itself, to rounding).
     """
     Z = W - 1j * U  # (samples, N)
     a, b = Z[:-1], Z[1:]
@@ -838,10 +858,18 @@ def _path_over_wheel(positions: np.ndarray, U: np.ndarray, W: np.ndarray) -> int
     dd = (d * d.conj()).real
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.clip(np.where(dd > 0.0, -(a * d.conj()).real / dd, 0.0), 0.0, 1.0)
+    nz = np.abs(np.asarray(nz, dtype=float))[:, None]
+    scale_nz = nz[:-1] + t * (nz[1:] - nz[:-1])
     closest = np.abs(a + t * d)
     scale = max(1.0, float(np.max(np.abs(positions))))
-    hit = np.flatnonzero(np.any(closest < 1e-9 * scale, axis=0))
-    return int(hit[0]) if hit.size else None
+    over = closest < 1e-9 * scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(over, 0.0, closest / scale_nz)
+    gap = np.where(np.isfinite(gap), gap, np.inf).min(axis=0)
+    wheel = int(np.argmin(gap))
+    if gap[wheel] < WHEEL_CLEARANCE:
+        return wheel, float(gap[wheel])
+    return None, float(gap[wheel])
 
 
 def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray) -> str | None:

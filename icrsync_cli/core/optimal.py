@@ -559,7 +559,7 @@ def path_problem(
     samples: PathSamples,
     limits: SteeringLimits,
     chart: str,
-    wheel_margin: float = 0.05,
+    wheel_margin: float = kin.WHEEL_CLEARANCE,
     pole_margin: float = 0.05,
     reference: np.ndarray | None = None,
 ) -> str | None:
@@ -673,7 +673,7 @@ class TOOptions:
     coarse_grid: int = 60
     optimise: bool = True
     max_evaluations: int = 150
-    wheel_margin: float = 0.05
+    wheel_margin: float = kin.WHEEL_CLEARANCE
     pole_margin: float = 0.05
     drift_angle: float = math.radians(1.0)
     drift_rate: float = 0.02

@@ -1,0 +1,44 @@
+"""Cost linear in the number of events (README, "Cost").
+
+A sequence of n events 3 s apart, each replanned mid-transition, run for 3n s: with
+a cost linear in events, 4 times the events cost 4 times as much (less, with a fixed
+start-up). The bound 6 leaves 50% for timing noise and still fails a cost that grows
+with the sequence length (a quadratic term would give up to 16). CPU time, the
+median of three runs.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+import pytest
+
+from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.inputs.config import default_rover, sequence_from_dict
+
+TARGETS = [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.2), (0.5, -0.2), (2.0, 0.1)]
+
+
+def _cost(controller: str, n: int) -> float:
+    rover = default_rover()
+    events = [
+        {"t": 1.0 + 3.0 * k, "icr": list(TARGETS[k % len(TARGETS)]), "speed": 0.0} for k in range(n)
+    ]
+    data = {"name": "many", "mode": "point_turn", "duration": 3.0 * n, "events": events}
+    sequence = sequence_from_dict(data, "many.yaml", rover)
+    times = []
+    for _ in range(3):
+        ctrl = make_controller(controller, rover, sequence.mode)
+        start = time.process_time()
+        simulate(rover, sequence, ctrl, np.random.default_rng(0))
+        times.append(time.process_time() - start)
+    return statistics.median(times)
+
+
+@pytest.mark.parametrize("controller", ["sm", "nm"])
+def test_twenty_events_cost_at_most_six_times_five(controller):
+    ratio = _cost(controller, 20) / _cost(controller, 5)
+    assert ratio < 6.0, ratio
