@@ -812,7 +812,7 @@ def straight_path_problem(
     wheel, gap = _path_near_wheel(positions, U, W, n[:, 2])
     if wheel is not None:
         # Rounded down, so that the distance printed is below the clearance.
-        where = "over" if gap == 0.0 else f"{math.floor(gap * 1e4) / 1e4:g} m from"
+        where = "over" if gap == 0.0 else f"{math.floor(gap * 1e4 + 1e-7) / 1e4:g} m from"
         return (
             f"it passes {where} wheel {wheel}, closer than the {WHEEL_CLEARANCE:g} m "
             "clearance: that wheel's axis would have to turn by up to 180° while the ICR "
@@ -838,34 +838,40 @@ def straight_path_problem(
 def _path_near_wheel(
     positions: np.ndarray, U: np.ndarray, W: np.ndarray, nz: np.ndarray
 ) -> tuple[int | None, float]:
-    """The wheel the sampled ICR path passes closest to, if within ``WHEEL_CLEARANCE``.
+    """The wheel the sampled ICR path passes by within ``WHEEL_CLEARANCE``, if any.
 
     ``Z_i = W_i - i U_i`` is linear in ``n``, so between two samples it runs (to
-    second order) along the chord; the closest approach to wheel i is the chord's
-    least ``|Z_i|``, in metres once divided by ``|n_z|`` there. Checked per chord, so
-    no sample needs to land near the wheel.
+    second order) along the chord; its least ``|Z_i|`` on a chord, divided by
+    ``|n_z|`` there, is the distance in metres. The path *passes by* wheel i where
+    that least distance falls inside a chord: there wheel i's axis swings, by nearly
+    180° when the distance is small. An ICR that only approaches a wheel head-on (its
+    least distance at an end of the path) hardly turns that wheel and is not refused.
+    Over the wheel itself (distance 0 to rounding) is always refused.
 
     Returns
     -------
     wheel : int or None
-        The wheel passed closest, when closer than the clearance.
+        The wheel passed nearest, when nearer than the clearance.
     gap : float
-        Its closest approach, m (0 over the wheel itself, to rounding).
+        That pass's least distance, m (0 over the wheel).
     """
     Z = W - 1j * U  # (samples, N)
     a, b = Z[:-1], Z[1:]
     d = b - a
     dd = (d * d.conj()).real
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.clip(np.where(dd > 0.0, -(a * d.conj()).real / dd, 0.0), 0.0, 1.0)
+        t_free = np.where(dd > 0.0, -(a * d.conj()).real / dd, 0.0)
+    t = np.clip(t_free, 0.0, 1.0)
     nz = np.abs(np.asarray(nz, dtype=float))[:, None]
-    scale_nz = nz[:-1] + t * (nz[1:] - nz[:-1])
     closest = np.abs(a + t * d)
     scale = max(1.0, float(np.max(np.abs(positions))))
     over = closest < 1e-9 * scale
     with np.errstate(divide="ignore", invalid="ignore"):
-        gap = np.where(over, 0.0, closest / scale_nz)
-    gap = np.where(np.isfinite(gap), gap, np.inf).min(axis=0)
+        gap = closest / (nz[:-1] + t * (nz[1:] - nz[:-1]))
+    # The foot of the perpendicular lies on this chord and inside the path.
+    foot = np.arange(t_free.shape[0])[:, None] + t_free
+    passing = (t_free >= 0.0) & (t_free <= 1.0) & (foot > 0.0) & (foot < t_free.shape[0])
+    gap = np.where(over, 0.0, np.where(passing & np.isfinite(gap), gap, np.inf)).min(axis=0)
     wheel = int(np.argmin(gap))
     if gap[wheel] < WHEEL_CLEARANCE:
         return wheel, float(gap[wheel])
