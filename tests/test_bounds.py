@@ -313,3 +313,24 @@ def test_transition_table_of_an_interrupted_compare():
     }
     table = transition_table(results)
     assert table.count("\n") >= 4 and "t=30 s" in table
+
+
+def test_transition_table_when_another_controller_starts_at_its_target():
+    """The first controller's bound times the event, but the second was already on
+    the target at the event (its own bound 0): no ratio for it, no division by 0."""
+    from icrsync_cli.report.reporting import transition_table
+
+    arrival = {
+        "t": 1.0,
+        "arrival_s": 5.0,
+        "lower_bound_s": 4.0,
+        "rmse_mean_deg": 0.1,
+        "commands_saturated": 0,
+    }
+    results = {
+        ("s", "sm"): [{"arrivals": [arrival]}],
+        ("s", "to"): [{"arrivals": [{**arrival, "arrival_s": 0.2, "lower_bound_s": 0.0}]}],
+    }
+    table = transition_table(results)
+    row = next(line for line in table.splitlines() if " to " in line)
+    assert "0.2" in row and "1.25" in table and "inf" not in table

@@ -317,7 +317,11 @@ def transition_table(
                         ctrl,
                         "–" if arrival is None else f"{arrival:.1f}",
                         f"{a['lower_bound_s']:.1f}",
-                        "–" if arrival is None else f"{arrival / a['lower_bound_s']:.2f}",
+                        # Each run's own bound: another controller's state at the
+                        # event may leave this one a bound under the cut-off (even 0).
+                        "–"
+                        if arrival is None or a["lower_bound_s"] < MIN_TIMED_TRANSITION_S
+                        else f"{arrival / a['lower_bound_s']:.2f}",
                         "–" if t_star is None else f"{t_star:.2f}",
                         f"{arrival / t_star:.3f}" if shown else "–",
                         f"{a['rmse_mean_deg']:.4f}",
