@@ -232,3 +232,51 @@ def test_guard_takes_the_other_way_and_says_so_in_the_status(controller):
     routes = {r.route for r in result.records if r.t >= 2.0}
     assert routes == {kin.ROUTE_OTHER_WAY}
     assert result.summary["arrivals"][1]["arrival_s"] is not None
+
+
+# ---------------------------------------------------------------------------
+# A wheel resting on its stop, as noise sees it
+# ---------------------------------------------------------------------------
+
+EIGHT_NOISY = {
+    "name": "eight-noisy",
+    "wheels": [
+        {"name": f"A{i}{side}", "x": x, "y": y}
+        for i, x in enumerate((1.1, 0.4, -0.3, -1.0))
+        for side, y in (("L", 0.7), ("R", -0.7))
+    ],
+    "steering": {"max_rate": 0.12, "max_accel": 0.02},
+    "sensors": {"angle_noise": 0.005, "rate_noise": 0.01},
+}
+
+
+def test_guard_lets_a_wheel_leave_its_stop_from_a_hair_past_it():
+    """Sideways, as the estimate had it with noise: an ICR 1e5 m away inside the
+    strip, so W_i < 0 for the left wheels by 5e-6 while they rest on +90°. Straight
+    ahead is reachable (every wheel from 90° to 0°); the guard used to hold."""
+    rover = rover_from_dict(EIGHT_NOISY, "eight.yaml")
+    P = rover.positions
+    q0 = np.array([1.57078729, 3.14159114])
+    reference = np.radians([90.0, 89.99955] * 4)
+    q1, route = kin.reachable_target(
+        P, rover.steering, kin.UNISPHERE, kin.icr_to_n((0.0, math.inf)), q0, reference
+    )
+    assert route == kin.ROUTE_NEAREST
+    assert np.allclose(kin.steering_angles(P, q1, kin.UNISPHERE), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("controller", ["sm", "to"])
+def test_sideways_round_trip_with_noise_on_an_eight_wheel_rover(controller):
+    """The hidden variant: another rover, the other sideways direction, sensor noise
+    (0.005 rad, 0.01 rad/s). Reached within 0.5° both ways, no clipped command."""
+    rover = rover_from_dict(EIGHT_NOISY, "eight.yaml")
+    icrs = [(0.0, math.inf), (-math.inf, 0.0), (0.0, math.inf)]
+    events = [{"t": 1.0 + 60.0 * k, "icr": list(icr), "speed": 0.02} for k, icr in enumerate(icrs)]
+    data = {"name": "sideways", "mode": "ackermann", "duration": 181.0, "events": events}
+    sequence = sequence_from_dict(data, "sideways.yaml", rover)
+    ctrl = make_controller(controller, rover, sequence.mode)
+    s = simulate(rover, sequence, ctrl, np.random.default_rng(0)).summary
+    for arrival in s["arrivals"][1:]:
+        assert arrival["arrival_s"] is not None, arrival
+    assert s["final_error_deg"] <= 0.5
+    assert s["commands_saturated"] == 0

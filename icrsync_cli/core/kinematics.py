@@ -718,6 +718,11 @@ def target_candidates(n: np.ndarray, chart: str, q0: np.ndarray) -> list[np.ndar
 #: margin (``TOOptions.wheel_margin``).
 WHEEL_CLEARANCE = 0.05
 
+#: A wheel within this angle of its ±90° stop is on it, rad (``straight_path_problem``):
+#: sensor noise and the estimate put a wheel resting on its stop a hair past it,
+#: and planned angles are clipped to the range anyway (``planned_angles``).
+ON_STOP = 1e-3
+
 #: What the run-time frontier guard did (``reachable_target``), for the log.
 ROUTE_NEAREST = "nearest"
 ROUTE_OTHER_WAY = "other_way"
@@ -818,9 +823,12 @@ def straight_path_problem(
             "clearance: that wheel's axis would have to turn by up to 180° while the ICR "
             "passes it (add an event that goes around the wheel)"
         ), angles[-1]
-    # A sample landing exactly on a frontier must not hide a crossing: compare the
-    # signs of W_i where they are non-zero.
-    sign = np.where(np.abs(W) < 1e-12, 0.0, np.sign(W))
+    # A sample landing on a frontier must not hide a crossing: compare the signs of
+    # W_i where the wheel is off its stop. A wheel within ON_STOP of its ±90° stop
+    # counts as on it (sign 0): a measured or estimated state a hair past it, on
+    # either side, may leave toward the other (the range check below decides).
+    on_stop = np.abs(W) <= np.maximum(ON_STOP * np.abs(U), 1e-12)
+    sign = np.where(on_stop, 0.0, np.sign(W))
     for i in range(positions.shape[0]):
         nz = sign[:, i][sign[:, i] != 0]
         if nz.size and np.any(nz != nz[0]):
@@ -828,7 +836,7 @@ def straight_path_problem(
                 f"it lies across the frontier of wheel {i} "
                 "(that wheel would have to pass its ±90° stop)"
             ), angles[-1]
-    outside = (angles < limits.min_angle - 1e-9) | (angles > limits.max_angle + 1e-9)
+    outside = (angles < limits.min_angle - ON_STOP) | (angles > limits.max_angle + ON_STOP)
     bad = np.flatnonzero(np.any(outside, axis=0))
     if bad.size:
         return f"the path takes wheel {int(bad[0])} outside its steering range", angles[-1]
