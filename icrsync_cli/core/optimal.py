@@ -1517,6 +1517,7 @@ class TimeOptimalController:
         self._clock = 0.0
         self._offset = (np.zeros(2), np.zeros(2))
         self._commanded = q
+        self._sent = self.state
         self.plans = []
         self.set_target(target)
 
@@ -1544,11 +1545,11 @@ class TimeOptimalController:
             # ramp-consistent; the estimate takes over only when it has drifted from
             # it (the EKF's lag of a period would otherwise read as a speed jump).
             drifted = estimate is not None and self._drifted(estimate)
-            self._replan(estimate if drifted else self.state)
+            self._replan(estimate if drifted else self.state, from_estimate=drifted)
         elif estimate is not None and self._drifted(estimate):
             if self._since_drift >= self.options.drift_interval:
                 self._since_drift = 0.0
-                self._replan(estimate)
+                self._replan(estimate, from_estimate=True)
         # How far the wheels are from where they were sent (the last command).
         deviation = None if track is None else estimate.q - self._commanded
         self._clock += self.T
@@ -1564,6 +1565,7 @@ class TimeOptimalController:
                 )
             q, qdot = q + self._offset[0], qdot + self._offset[1]
         self._commanded = q
+        self._sent = ChartState(self.chart, q, qdot)
         planned = kin.planned_angles(self.positions, q, self.chart, angle_now, self.limits)
         rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
         all_active = bool(self.active.all())
@@ -1633,15 +1635,22 @@ class TimeOptimalController:
     def _drifted(self, estimate: ChartState) -> bool:
         P = self.positions
         s_est = kin.steering_angles(P, estimate.q, self.chart)
-        s_plan = kin.steering_angles(P, self.state.q, self.chart)
+        # Against what was sent (the plan plus the offset that follows the estimate), so
+        # that the offset's own correction does not read as drift.
+        s_plan = kin.steering_angles(P, self._sent.q, self.chart)
         if float(np.max(np.abs(kin.wrap_axis(s_est - s_plan)))) > self.options.drift_angle:
             return True
         r_est = kin.jacobian(P, estimate.q, self.chart) @ estimate.qdot
-        r_plan = kin.jacobian(P, self.state.q, self.chart) @ self.state.qdot
+        r_plan = kin.jacobian(P, self._sent.q, self.chart) @ self._sent.qdot
         return float(np.max(np.abs(r_est - r_plan))) > self.options.drift_rate
 
-    def _replan(self, start: ChartState) -> None:
+    def _replan(self, start: ChartState, from_estimate: bool = False) -> None:
         self._pending = False
+        if from_estimate:
+            # The new plan starts where the wheels are estimated to be, so the deviation
+            # the offset was following is inside the plan now: keeping the offset would
+            # count it twice (and read as drift again at once).
+            self._offset = (np.zeros(2), np.zeros(2))
         q0 = np.asarray(start.q, float)
         qdot0 = np.asarray(start.qdot, float)
         P = self.positions[self.active]
