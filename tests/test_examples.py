@@ -82,6 +82,8 @@ def test_run_compare_and_copy_from_an_empty_folder(tmp_path):
 def test_the_wheel_carries_the_examples(tmp_path):
     """Build a wheel from a copy of the tree (so no build folder lands in the repo)."""
     src = tmp_path / "src"
+    (src / "docs").mkdir(parents=True)
+    shutil.copy(ROOT / "docs" / "optimum.json", src / "docs" / "optimum.json")
     for name in ("icrsync_cli", "sequences", "configs", "pyproject.toml", "README.md"):
         target = src / name
         if (ROOT / name).is_dir():
@@ -112,3 +114,6 @@ def test_the_wheel_carries_the_examples(tmp_path):
         for p in REPO_FILES:
             member = f"icrsync_cli/examples/{p.parent.name}/{p.name}"
             assert z.read(member) == p.read_bytes(), member
+        # The T* table, so that compare prints ratios to T* outside a clone.
+        optimum = ROOT / "docs" / "optimum.json"
+        assert z.read("icrsync_cli/examples/optimum.json") == optimum.read_bytes()

@@ -18,8 +18,10 @@ import numpy as np
 
 from ..core.model import Rover, Sequence
 
-#: The table shipped next to docs/optimum.md.
-DEFAULT_TABLE = Path(__file__).resolve().parents[2] / "docs" / "optimum.json"
+#: The table shipped with the package: in the repository ``examples/optimum.json`` is a
+#: link to docs/optimum.json (the file ``scripts/optimum.py`` writes), and the wheel
+#: carries its bytes, so ``compare`` finds ``T*`` outside a clone too.
+DEFAULT_TABLE = Path(__file__).resolve().parents[1] / "examples" / "optimum.json"
 
 #: Format version of the table file.
 TABLE_FORMAT = 1
