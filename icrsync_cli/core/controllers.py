@@ -556,6 +556,42 @@ def loop_estimators(
     return observer, tracker
 
 
+def loop_command(
+    rate: np.ndarray,
+    planned: np.ndarray,
+    plan: ChartState,
+    infeasible: bool,
+    route: str,
+    active: np.ndarray,
+    track=None,
+    estimate: ChartState | None = None,
+) -> Command:
+    """The period's :class:`Command` of a controller that plans (``sm``, ``to``).
+
+    Without a ``track`` (no estimator in the loop) the drives follow the plan's ICR;
+    with one they follow the ``estimate``, and the command carries the wheels in use
+    (``active``, (N,) bool), the covariance and the period's fault decisions.
+    ``rate`` and ``planned`` are (N,) arrays, rad/s and rad.
+    """
+    if track is None:
+        return Command(
+            rate=rate, angle=planned, icr=plan.n, plan=plan, infeasible=infeasible, route=route
+        )
+    return Command(
+        rate=rate,
+        angle=np.where(active, planned, np.nan),
+        icr=estimate.n,
+        plan=plan,
+        infeasible=infeasible,
+        active=active.copy(),
+        estimate=estimate,
+        estimate_cov=track.P,
+        detections=track.detections,
+        reactivations=track.reactivations,
+        route=route,
+    )
+
+
 def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndarray:
     """Speed commands that bring deactivated drives back to their planned angles, rad/s.
 
@@ -688,29 +724,11 @@ class SynchronizedController:
             rate = np.where(self.active, rate, back)
         self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
-        if track is None:
-            return Command(
-                rate=rate,
-                angle=planned,
-                icr=plan.n,
-                plan=plan,
-                infeasible=infeasible,
-                route=self.route,
-            )
-        obs = self.observer
-        self.tracker.predict(q_next, qdot_next, obs.angle, obs.profile_rate, obs.error_variance)
-        return Command(
-            rate=rate,
-            angle=planned if all_active else np.where(self.active, planned, np.nan),
-            icr=estimate.n,
-            plan=plan,
-            infeasible=infeasible,
-            active=self.active.copy(),
-            estimate=estimate,
-            estimate_cov=track.P,
-            detections=track.detections,
-            reactivations=track.reactivations,
-            route=self.route,
+        if track is not None:
+            obs = self.observer
+            self.tracker.predict(q_next, qdot_next, obs.angle, obs.profile_rate, obs.error_variance)
+        return loop_command(
+            rate, planned, plan, infeasible, self.route, self.active, track, estimate
         )
 
     def set_limits(self, limits) -> None:

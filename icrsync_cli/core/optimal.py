@@ -45,6 +45,7 @@ from .controllers import (
     Target,
     catch_up_command,
     hold_command,
+    loop_command,
     loop_estimators,
     project_to_polygon,
 )
@@ -1578,29 +1579,11 @@ class TimeOptimalController:
         # Every period spent on a plan that breaks a limit is flagged (docs/theory.md §4:
         # never exceed silently); a finished plan rests on its target.
         infeasible = not self.plan.feasible and self._clock <= self.plan.total_time + self.T
-        if track is None:
-            return Command(
-                rate=rate,
-                angle=planned,
-                icr=plan.n,
-                plan=plan,
-                infeasible=infeasible,
-                route=self.route,
-            )
-        obs = self.observer
-        self.tracker.predict(q, qdot, obs.angle, obs.profile_rate, obs.error_variance)
-        return Command(
-            rate=rate,
-            angle=np.where(self.active, planned, np.nan),
-            icr=estimate.n,
-            plan=plan,
-            infeasible=infeasible,
-            active=self.active.copy(),
-            estimate=estimate,
-            estimate_cov=track.P,
-            detections=track.detections,
-            reactivations=track.reactivations,
-            route=self.route,
+        if track is not None:
+            obs = self.observer
+            self.tracker.predict(q, qdot, obs.angle, obs.profile_rate, obs.error_variance)
+        return loop_command(
+            rate, planned, plan, infeasible, self.route, self.active, track, estimate
         )
 
     def set_limits(self, limits: SteeringLimits) -> None:
