@@ -896,6 +896,8 @@ def rerun(ctx, log, out, max_log_bytes):
     with _graceful_stop() as stop, _user_errors(ctx):
         result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
     if stop():
+        # As `run` does: a signal is always one line, naming what the log holds.
+        click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)
         sys.exit(stop.exit_code)
     with _user_errors(ctx):
         same = same_bytes(log, out)
