@@ -31,7 +31,8 @@ import yaml
 
 from icrsync_cli import __version__, sweep
 from icrsync_cli.core import kinematics as kin
-from icrsync_cli.core.controllers import Measurement, make_controller
+from icrsync_cli.core.control_types import Measurement
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs import config
 from icrsync_cli.logs.recording import rover_to_dict

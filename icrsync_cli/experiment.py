@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .core.controllers import make_controller
 from .core.model import Rover, Sequence
+from .core.registry import make_controller
 from .core.simulation import RunResult, simulate
 from .logs.recording import FoxgloveChannels, MessageRecorder, run_metadata
 

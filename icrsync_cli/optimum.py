@@ -33,10 +33,13 @@ import casadi as ca
 import numpy as np
 
 from .core import kinematics as kin
-from .core import optimal as opt
 from .core.actuators import rest_to_rest_time
 from .core.metrics import ARRIVAL_ANGLE, ARRIVAL_RATE
 from .core.model import SteeringLimits
+from .core.to_options import TOOptions
+from .core.to_path import BezierPath, PathSamples, path_problem
+from .core.to_plan import Plan, plan_transition
+from .core.to_timing import Leg, evaluate_path
 
 #: Tolerance on the densely checked limits: a solution whose checked peak exceeds a
 #: limit by more than this fraction is re-solved with that limit tightened.
@@ -53,7 +56,7 @@ class OptimumOptions:
         Collocation intervals.
     wheel_margin, pole_margin : float
         The admissible set's closest approach of the ICR to a wheel (m, scaled by
-        ``n_z`` as in ``optimal.path_problem``) and of ``phi`` to the unisphere poles
+        ``n_z`` as in ``to_path.path_problem``) and of ``phi`` to the unisphere poles
         (rad); the same defaults as ``TOOptions``, so ``to`` and ``T*`` share a set.
     frontier_margin : float
         Least ``sigma_i W_i / |n|`` (dimensionless): keeps each wheel strictly on its
@@ -90,7 +93,7 @@ class DenseCheck:
         Peak ``|omega_i| / Omega_max`` and ``|domega_i/dt| / A_max`` over wheels and
         check points.
     problem : str or None
-        ``optimal.path_problem`` of the sampled path (``None``: admissible).
+        ``to_path.path_problem`` of the sampled path (``None``: admissible).
     end_error_deg : float
         Largest wheel-angle error at ``T``, degrees.
     arrival_s : float
@@ -305,30 +308,30 @@ def _unpack(x: np.ndarray, K: int):
 def initial_paths(positions, limits, chart, q0, q1, K: int) -> dict[str, tuple]:
     """Initial guesses: timed chart paths sampled on the ``K`` intervals.
 
-    ``to``'s own plan without margins (an optimised Bézier, ``optimal.plan_transition``),
+    ``to``'s own plan without margins (an optimised Bézier, ``to_plan.plan_transition``),
     the straight chart path and two bowed Béziers, each timed by the project's TOPP
-    (``optimal.evaluate_path``); paths the admissible set refuses are skipped.
+    (``to_timing.evaluate_path``); paths the admissible set refuses are skipped.
 
     Returns
     -------
     dict
         ``{name: (T, q (K+1, 2), qdot (K+1, 2), qddot (K, 2))}``.
     """
-    free = opt.TOOptions(rate_margin=0.0, accel_margin=0.0, max_evaluations=300)
+    free = TOOptions(rate_margin=0.0, accel_margin=0.0, max_evaluations=300)
     D = q1 - q0
     perp = np.array([-D[1], D[0]])
     paths = {}
-    plan = opt.plan_transition(positions, limits, chart, q0, np.zeros(2), q1, free)
+    plan = plan_transition(positions, limits, chart, q0, np.zeros(2), q1, free)
     if plan.legs and math.isfinite(plan.total_time):
         # Without margins the plan may break a limit between its grid points; it is
         # only a guess.
         paths["to-plan"] = plan
     for name, bow in (("straight", 0.0), ("bow+", 0.3), ("bow-", -0.3)):
         control = np.stack([q0, q0 + D / 3 + bow * perp, q0 + 2 * D / 3 + bow * perp, q1])
-        path = opt.BezierPath(control)
-        profile, problem, _ = opt.evaluate_path(positions, limits, chart, path, 0.0, 400, free)
+        path = BezierPath(control)
+        profile, problem, _ = evaluate_path(positions, limits, chart, path, 0.0, 400, free)
         if problem is None and profile is not None and math.isfinite(profile.total_time):
-            paths[name] = opt.Plan(chart, (opt.Leg(path, profile),), name, q1)
+            paths[name] = Plan(chart, (Leg(path, profile),), name, q1)
     guesses = {}
     for name, p in paths.items():
         total = p.total_time
@@ -379,7 +382,7 @@ def dense_check(
 
     Angles from ``kinematics.steering_angles``, rates and accelerations from
     ``kinematics.jacobian_and_second_order`` at ``options.dense`` points per interval,
-    admissibility from ``optimal.path_problem``. The limits are the full ones,
+    admissibility from ``to_path.path_problem``. The limits are the full ones,
     whatever fractions the solve used.
     """
     t, qs, vs, accs = dense_samples(q, qdot, qddot, total_time, options.dense)
@@ -394,8 +397,8 @@ def dense_check(
         alpha[k] = J @ accs[k] + g
     U, W, _ = kin.chart_terms_batch(positions, qs, chart)
     nz = np.ones(M) if chart == kin.CARTESIAN else np.cos(qs[:, 0])
-    samples = opt.PathSamples(t, qs, s, omega, alpha, U, W, nz)
-    problem = opt.path_problem(samples, limits, chart, options.wheel_margin, options.pole_margin)
+    samples = PathSamples(t, qs, s, omega, alpha, U, W, nz)
+    problem = path_problem(samples, limits, chart, options.wheel_margin, options.pole_margin)
     goal = kin.steering_angles(positions, q1, chart)
     err = np.max(np.abs(s - goal[None, :]), axis=1)
 

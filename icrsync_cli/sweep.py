@@ -46,8 +46,8 @@ import numpy as np
 
 from . import __version__
 from . import stopping as signals
-from .core.controllers import CONTROLLERS
 from .core.model import Plant, Rover, Sequence
+from .core.registry import CONTROLLERS
 from .experiment import NonFiniteError, RunRequest, execute
 from .files import AtomicFile, OutputError
 from .inputs.config import ConfigError, rover_from_dict

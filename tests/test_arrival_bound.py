@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from icrsync_cli.core.bounds import arrival_bounds, time_into_band, time_to_reach
-from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import rover_from_dict, sequence_from_dict
 from icrsync_cli.report.reporting import arrival_ratios, run_table, too_short, unreached

@@ -270,7 +270,7 @@ def test_subprocess_version_help_and_run(tmp_path, point_turn_file):
 def test_cli_offers_every_controller():
     """The CLI's controller choices are the library's controllers."""
     from icrsync_cli.cli import CONTROLLER_NAMES
-    from icrsync_cli.core.controllers import CONTROLLERS
+    from icrsync_cli.core.registry import CONTROLLERS
 
     assert list(CONTROLLER_NAMES) == list(CONTROLLERS)
 

@@ -12,7 +12,9 @@ from hypothesis import strategies as st
 from icrsync_cli.core import actuators as act
 from icrsync_cli.core import controllers as ctl
 from icrsync_cli.core import kinematics as kin
+from icrsync_cli.core.control_types import Measurement
 from icrsync_cli.core.model import POINT_TURN, ControllerGains
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import event_target
 from icrsync_cli.inputs.config import default_rover
 
@@ -332,7 +334,7 @@ T_CTRL = ROVER.controller.T
 
 def start_aligned(name: str):
     """Controller reset at rest aligned to the point-turn target (0, 0) (Table I, t = 1 s)."""
-    controller = ctl.make_controller(name, ROVER, POINT_TURN)
+    controller = make_controller(name, ROVER, POINT_TURN)
     target = event_target((0.0, 0.0), 0.0, 1.0)
     angles = kin.steering_angles_from_n(ROVER.positions, target.n)
     controller.reset(angles, target)
@@ -343,7 +345,7 @@ def start_aligned(name: str):
 def test_controller_at_rest_on_target_commands_zero(name):
     """eq. 9 / eq. 15: at rest, aligned and on target, both methods command zero rates."""
     controller, s = start_aligned(name)
-    cmd = controller.step(ctl.Measurement(1.0, s.angle.copy(), s.rate.copy()))
+    cmd = controller.step(Measurement(1.0, s.angle.copy(), s.rate.copy()))
     np.testing.assert_allclose(cmd.rate, 0.0, atol=1e-15)
     np.testing.assert_allclose(cmd.angle, s.angle, atol=1e-12)
     assert cmd.infeasible is False
@@ -361,14 +363,14 @@ def test_sm_commands_respect_limits_over_transition():
     and the ICR estimate in the loop allow a sub-millimetre excess).
     """
     controller, s = start_aligned("sm")
-    cmd = controller.step(ctl.Measurement(1.0, s.angle.copy(), s.rate.copy()))
+    cmd = controller.step(Measurement(1.0, s.angle.copy(), s.rate.copy()))
     s = act.step_actuators(s, cmd.rate, LIMITS, T_CTRL)
     controller.set_target(event_target((1.0, 0.0), 0.01, 1.2))
     previous = cmd.rate
     positions = ROVER.positions
     for k in range(100):
         before = controller.state
-        cmd = controller.step(ctl.Measurement(1.2 + k * T_CTRL, s.angle.copy(), s.rate.copy()))
+        cmd = controller.step(Measurement(1.2 + k * T_CTRL, s.angle.copy(), s.rate.copy()))
         assert np.all(np.abs(cmd.rate) <= LIMITS.max_rate * (1 + 1e-12))
         assert np.all(np.abs(cmd.rate - previous) <= LIMITS.max_accel * T_CTRL * (1 + 1e-9))
         assert not np.any(act.command_infeasible(cmd.rate, s.profile_rate, LIMITS, T_CTRL))
@@ -401,13 +403,13 @@ def test_nm_commands_follow_eq15_over_transition():
     against eq. 15 instead: ω_c,i = Ω_max Δs_i / max|Δs_j|, capped at sqrt(2 A |Δs_i|).
     """
     controller, s = start_aligned("nm")
-    cmd = controller.step(ctl.Measurement(1.0, s.angle.copy(), s.rate.copy()))
+    cmd = controller.step(Measurement(1.0, s.angle.copy(), s.rate.copy()))
     s = act.step_actuators(s, cmd.rate, LIMITS, T_CTRL)
     target = event_target((1.0, 0.0), 0.01, 1.2)
     controller.set_target(target)
     goal = kin.steering_angles_from_n(ROVER.positions, target.n)
     for k in range(100):
-        cmd = controller.step(ctl.Measurement(1.2 + k * T_CTRL, s.angle.copy(), s.rate.copy()))
+        cmd = controller.step(Measurement(1.2 + k * T_CTRL, s.angle.copy(), s.rate.copy()))
         assert np.all(np.abs(cmd.rate) <= LIMITS.max_rate * (1 + 1e-12))
         delta = goal - s.angle
         peak = np.max(np.abs(delta))
@@ -423,6 +425,6 @@ def test_nm_commands_follow_eq15_over_transition():
 def test_make_controller_unknown_name():
     """Paper §IV (SM vs NM): an unknown controller name is refused, naming sm and nm."""
     with pytest.raises(ValueError, match=r"'xx'.*sm.*nm"):
-        ctl.make_controller("xx", ROVER, POINT_TURN)
+        make_controller("xx", ROVER, POINT_TURN)
     with pytest.raises(ValueError, match="nm"):
-        ctl.make_controller("nm", ROVER, POINT_TURN, margin=0.2)
+        make_controller("nm", ROVER, POINT_TURN, margin=0.2)

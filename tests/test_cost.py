@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import default_rover, sequence_from_dict
 

@@ -17,9 +17,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
-from icrsync_cli.core.controllers import make_controller
 from icrsync_cli.core.estimation import FaultDetector, IcrEKF
 from icrsync_cli.core.model import SteeringLimits
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import default_rover, rover_from_dict, sequence_from_dict
 

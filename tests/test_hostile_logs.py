@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from icrsync_cli.cli import main
-from icrsync_cli.core.controllers import CONTROLLERS
+from icrsync_cli.core.registry import CONTROLLERS
 from icrsync_cli.experiment import CONTROLLER_OPTIONS, check_controller
 from icrsync_cli.inputs.config import ConfigError
 from icrsync_cli.logs import logio

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icrsync_cli.core.controllers import make_controller
 from icrsync_cli.core.model import Plant
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import load_sequence
 

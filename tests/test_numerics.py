@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.experiment import NonFiniteError, RunRequest, execute
 from icrsync_cli.inputs.config import default_rover, sequence_from_dict

@@ -20,23 +20,22 @@ from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
 from icrsync_cli.core.actuators import rest_to_rest_time
-from icrsync_cli.core.controllers import ChartState, Measurement, Target, make_controller
+from icrsync_cli.core.control_types import ChartState, Measurement, Target
 from icrsync_cli.core.model import ACKERMANN, POINT_TURN, Event, Sequence, SteeringLimits
-from icrsync_cli.core.optimal import (
+from icrsync_cli.core.registry import make_controller
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.core.to_controller import TimeOptimalController
+from icrsync_cli.core.to_options import TOOptions
+from icrsync_cli.core.to_path import (
     BezierPath,
-    TimeOptimalController,
-    TOOptions,
     angle_derivatives,
     path_problem,
-    plan_transition,
     sample_path,
-    sampled_angles,
-    sampled_violation,
     straight_path,
     target_point,
-    time_optimal_profile,
 )
-from icrsync_cli.core.simulation import simulate
+from icrsync_cli.core.to_plan import plan_transition, sampled_angles, sampled_violation
+from icrsync_cli.core.to_timing import time_optimal_profile
 from icrsync_cli.inputs.config import default_rover, load_sequence
 
 ROVER = default_rover()
@@ -488,9 +487,9 @@ def test_estimate_feedback_replans_only_on_drift():
 
 
 def test_core_module_imports_no_io_and_scipy_lazily():
-    """Layering: ``optimal`` is pure core; scipy loads only when a path is optimised."""
+    """Layering: ``to``'s modules are pure core; scipy loads only when a path is optimised."""
     code = (
-        "import sys\nimport icrsync_cli.core.optimal\n"
+        "import sys\nimport icrsync_cli.core.to_controller, icrsync_cli.core.registry\n"
         "bad = [m for m in ('click', 'yaml', 'mcap', 'matplotlib', 'scipy') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )

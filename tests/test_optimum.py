@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
 from icrsync_cli.core.model import POINT_TURN, SteeringLimits, Wheel
-from icrsync_cli.core.optimal import TOOptions, plan_transition
+from icrsync_cli.core.to_options import TOOptions
+from icrsync_cli.core.to_plan import plan_transition
 from icrsync_cli.inputs.config import default_rover, load_sequence, load_suite
 from icrsync_cli.report.optimum_table import (
     DEFAULT_TABLE,

@@ -353,8 +353,8 @@ def _six_wheeler(plant: Plant) -> Rover:
 def test_no_plant_parameter_reaches_a_controller_or_filter(name):
     """Built through ``make_controller`` and run on a mismatched plant, a controller
     and its filters hold no plant object and no plant number (only measurements)."""
-    from icrsync_cli.core.controllers import make_controller
     from icrsync_cli.core.model import Event, Sequence
+    from icrsync_cli.core.registry import make_controller
     from icrsync_cli.core.simulation import simulate
 
     # Sensor noise: a limit identified from measurements is then never the true value to

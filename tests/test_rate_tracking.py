@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import actuators as act
-from icrsync_cli.core.controllers import make_controller
 from icrsync_cli.core.model import SteeringLimits
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import load_sequence
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from icrsync_cli.core import kinematics as kin
-from icrsync_cli.core.controllers import make_controller
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import load_sequence
 

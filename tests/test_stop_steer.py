@@ -18,7 +18,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core.actuators import command_infeasible, rest_to_rest_time
-from icrsync_cli.core.controllers import make_controller
 from icrsync_cli.core.model import (
     ACKERMANN,
     POINT_TURN,
@@ -30,6 +29,7 @@ from icrsync_cli.core.model import (
     SteeringLimits,
     Wheel,
 )
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.core.stop_steer import landing_command
 from icrsync_cli.inputs.config import default_rover, load_rover, load_sequence

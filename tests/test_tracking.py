@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from icrsync_cli.core import kinematics as kin
-from icrsync_cli.core.controllers import make_controller
 from icrsync_cli.core.model import Fault, SensorNoise
+from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.experiment import RunRequest, execute
 from icrsync_cli.inputs.config import load_sequence

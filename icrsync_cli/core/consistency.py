@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kinematics as kin
-from .controllers import make_controller
 from .estimation import chi2_band, nees
 from .model import Rover, Sequence
+from .registry import make_controller
 from .simulation import simulate
 
 
@@ -131,7 +131,7 @@ def run_consistency(
 
     ``believed`` is the rover the controller is built for (default ``rover``): a
     different sensor noise there makes the filter's model wrong. ``options`` go to
-    the controller (``controllers.make_controller``).
+    the controller (``registry.make_controller``).
     """
     model = rover if believed is None else believed
     recorder = _Recorder(make_controller(controller, model, sequence.mode, **options))

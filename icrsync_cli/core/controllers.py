@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Protocol
 
 import numpy as np
 
 from . import kinematics as kin
 from .actuators import tracking_command
+from .control_types import ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
 from .model import POINT_TURN, Rover
 from .tracking import IcrTracker
@@ -32,121 +31,6 @@ TRAVEL_SAMPLES = 9
 
 #: 1-sigma uncertainty of the steering angles right after homing, rad.
 HOMED_ANGLE_STD = 1e-4
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """What the controller sees at the start of a period.
-
-    Attributes
-    ----------
-    t : float
-        Time, s.
-    angle : (N,) ndarray
-        Measured steering angles, rad; NaN where no measurement arrived.
-    rate : (N,) ndarray
-        Measured steering rates, rad/s; NaN where missing.
-    """
-
-    t: float
-    angle: np.ndarray
-    rate: np.ndarray
-
-
-@dataclass(frozen=True)
-class Target:
-    """The current target: homogeneous ICR ``n`` (3,) and the event's drive speed."""
-
-    n: np.ndarray
-    speed: float
-    t: float
-
-
-@dataclass(frozen=True)
-class ChartState:
-    """An ICR state in a chart: ``q`` (2,) and ``qdot`` (2,), chart units and per s."""
-
-    chart: str
-    q: np.ndarray
-    qdot: np.ndarray
-
-    @cached_property
-    def n(self) -> np.ndarray:
-        """Unit homogeneous ICR of ``q``, canonical sign, (3,); computed once, read-only."""
-        n = kin.canonical_n(kin.n_from_q(self.q, self.chart))
-        n.setflags(write=False)
-        return n
-
-
-@dataclass(frozen=True)
-class Command:
-    """A controller's output for one period.
-
-    Attributes
-    ----------
-    rate : (N,) ndarray
-        Commanded steering speeds ``omega_c``, rad/s, as the controller asks for them
-        (the actuator may clip them).
-    angle : (N,) ndarray
-        Planned steering angles at the end of the period, rad; NaN where none.
-    icr : (3,) ndarray
-        The ICR the drive speeds are synchronized to (docs/theory.md §8).
-    plan : ChartState or None
-        The planned ICR state at the end of the period (SM only).
-    infeasible : bool
-        True when no ICR acceleration met every limit and the least-violating one
-        was taken (docs/theory.md §4).
-    active : (N,) ndarray of bool or None
-        Wheels the controller still uses; None means all.
-    estimate : ChartState or None
-        The ICR estimate the controller used this period (EKF, paper §III).
-    estimate_cov : (4, 4) ndarray or None
-        Its covariance, chart units.
-    detections : tuple of (int, str)
-        Wheels deactivated this period, with the reason.
-    route : str
-        What the run-time frontier guard chose at the last new target
-        (``kinematics.reachable_target``): ``"nearest"``, ``"other_way"`` or
-        ``"hold"``; ``"nearest"`` for a controller without the guard.
-    reactivations : tuple of (int, str)
-        Wheels let back this period, with the reason.
-    status : str
-        Why the controller holds its wheels (e.g. too few wheels measured for its
-        estimator to start); empty when it steers.
-    speed : float or None
-        The drive speed the controller asks for, in the event's unit (m/s of the
-        rover centre in Ackermann mode, rad/s about the ICR in point turn); None
-        drives at the event's speed.
-    """
-
-    rate: np.ndarray
-    angle: np.ndarray
-    icr: np.ndarray
-    plan: ChartState | None = None
-    infeasible: bool = False
-    active: np.ndarray | None = None
-    estimate: ChartState | None = None
-    estimate_cov: np.ndarray | None = None
-    detections: tuple[tuple[int, str], ...] = ()
-    route: str = kin.ROUTE_NEAREST
-    reactivations: tuple[tuple[int, str], ...] = ()
-    status: str = ""
-    speed: float | None = None
-
-
-class Controller(Protocol):
-    """The interface every steering controller implements."""
-
-    name: str
-
-    def reset(self, initial_angles: np.ndarray, target: Target) -> None:
-        """Start from rest at ``initial_angles`` (N,) rad, aligned to ``target``."""
-
-    def set_target(self, target: Target) -> None:
-        """A new event arrived: steer toward ``target`` from the current state."""
-
-    def step(self, measurement: Measurement) -> Command:
-        """Compute this period's command."""
 
 
 # ---------------------------------------------------------------------------
@@ -976,35 +860,3 @@ def closed_loop_poles(kv: float, ka: float, T: float) -> dict:
         "stable": bool(np.all(np.abs(roots) < 1.0)),
         "no_overshoot": real and bool(np.all(roots.real > 0.0)),
     }
-
-
-CONTROLLERS = ("sm", "nm", "to", "ss")
-
-
-def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller:
-    """Build a controller by its short name: ``sm``, ``nm``, ``to`` (time-optimal) or
-    ``ss`` (stop-and-steer).
-
-    The controller is built from ``rover.nominal``: the declared limits, without the
-    simulated plant and faults, which it may learn of only through measurements.
-    """
-    rover = rover.nominal
-    if name in ("sm", "to"):
-        from .coping import Coping
-
-        if name == "sm":
-            inner = SynchronizedController(rover, mode, SMOptions(**options))
-        else:
-            from .optimal import TimeOptimalController, TOOptions
-
-            inner = TimeOptimalController(rover, mode, TOOptions(**options))
-        return Coping(inner, rover.steering, rover.controller.T)
-    if name == "ss":
-        from .stop_steer import SSOptions, StopSteerController
-
-        return StopSteerController(rover, mode, SSOptions(**options))
-    if name == "nm":
-        if options:
-            raise ValueError(f"controller 'nm' takes no options, got {sorted(options)}")
-        return NaiveController(rover, mode)
-    raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")

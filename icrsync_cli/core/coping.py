@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .actuators import ramp_profile
-from .controllers import Command, Controller, Measurement, Target
+from .control_types import Command, Controller, Measurement, Target
 from .model import SteeringLimits
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .controllers import Measurement
+from .control_types import Measurement
 from .model import SensorNoise
 
 

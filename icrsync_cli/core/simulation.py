@@ -16,7 +16,7 @@ import numpy as np
 from . import kinematics as kin
 from .bounds import arrival_bounds
 from .contact import _drive_speeds, _icr_scale, drive_speeds_from_icr
-from .controllers import ChartState, Command, Controller, Measurement, Target
+from .control_types import ChartState, Command, Controller, Measurement, Target
 from .metrics import (
     ARRIVAL_ANGLE,
     ARRIVAL_RATE,

@@ -22,7 +22,7 @@ import numpy as np
 from . import kinematics as kin
 from .actuators import ramp_profile
 from .contact import drive_speeds_from_icr, icr_scale
-from .controllers import Command, Measurement, Target
+from .control_types import Command, Measurement, Target
 from .estimation import DriveObserver
 from .model import Rover, SteeringLimits
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 import statistics
 
-from icrsync_cli.core.controllers import CONTROLLERS
 from icrsync_cli.core.model import SensorNoise
+from icrsync_cli.core.registry import CONTROLLERS
 
 from . import ROOT
 
@@ -24,7 +24,7 @@ def controllers() -> list[str]:
             continue  # stop-and-steer has its own section, "choice"
         if name == "to":
             try:
-                import icrsync_cli.core.optimal  # noqa: F401
+                import icrsync_cli.core.to_controller  # noqa: F401
             except ImportError:
                 continue
         names.append(name)

@@ -1,0 +1,297 @@
+"""Chart paths of the time-optimal controller: Bézier curves and the angles along them.
+
+A path ``q(λ)``, ``λ ∈ [0, 1]``, runs in the mode's chart (docs/theory.md §2): the
+straight one and a cubic Bézier whose free control points the planner optimises
+(:mod:`.to_search`). Along it every wheel's angle and its first two path derivatives
+follow from eq. 1-4 (docs/theory.md §3), and a path is refused when it leaves a wheel
+out of range, crosses a frontier ``W_i = 0`` (docs/theory.md §1) or brings the ICR
+near a wheel (:func:`path_problem`).
+
+Pure numpy. No I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kinematics as kin
+from .model import SteeringLimits
+
+
+@dataclass(frozen=True)
+class BezierPath:
+    """A cubic Bézier curve ``q(λ)``, ``λ ∈ [0, 1]``, in a chart (docs/theory.md §2).
+
+    Attributes
+    ----------
+    control : (4, 2) ndarray
+        Control points ``P0..P3`` in chart units (m for ``cartesian``, rad for
+        ``unisphere``). ``q(0) = P0``, ``q(1) = P3``, ``q'(0) = 3 (P1 - P0)``.
+    """
+
+    control: np.ndarray
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.control[0].copy()
+
+    @property
+    def end(self) -> np.ndarray:
+        return self.control[3].copy()
+
+    def point(self, lam: np.ndarray | float) -> np.ndarray:
+        """``q(λ)``, shape (M, 2)."""
+        t = np.atleast_1d(np.asarray(lam, float))[:, None]
+        P0, P1, P2, P3 = self.control
+        s = 1.0 - t
+        return s**3 * P0 + 3.0 * s * s * t * P1 + 3.0 * s * t * t * P2 + t**3 * P3
+
+    def derivative(self, lam: np.ndarray | float) -> np.ndarray:
+        """``dq/dλ``, shape (M, 2), chart units."""
+        t = np.atleast_1d(np.asarray(lam, float))[:, None]
+        P0, P1, P2, P3 = self.control
+        s = 1.0 - t
+        return 3.0 * (s * s * (P1 - P0) + 2.0 * s * t * (P2 - P1) + t * t * (P3 - P2))
+
+    def second_derivative(self, lam: np.ndarray | float) -> np.ndarray:
+        """``d²q/dλ²``, shape (M, 2), chart units."""
+        t = np.atleast_1d(np.asarray(lam, float))[:, None]
+        P0, P1, P2, P3 = self.control
+        return 6.0 * ((1.0 - t) * (P2 - 2.0 * P1 + P0) + t * (P3 - 2.0 * P2 + P1))
+
+
+def straight_path(q0: np.ndarray, q1: np.ndarray) -> BezierPath:
+    """The straight chart path ``q0 + λ (q1 - q0)`` (a Bézier with evenly spaced points).
+
+    Parameters
+    ----------
+    q0, q1 : (2,) array_like
+        Start and end chart points. For the unisphere, ``q1`` should be the target's
+        representative nearest ``q0`` (:func:`target_point`, docs/theory.md §2).
+
+    Returns
+    -------
+    BezierPath
+        ``q'(λ) = q1 - q0`` and ``q''(λ) = 0`` exactly.
+    """
+    q0 = np.asarray(q0, float)
+    q1 = np.asarray(q1, float)
+    d = q1 - q0
+    return BezierPath(np.stack([q0, q0 + d / 3.0, q0 + 2.0 * d / 3.0, q1]))
+
+
+def target_point(n: np.ndarray, chart: str, q0: np.ndarray) -> np.ndarray:
+    """Chart point of the target ICR ``n`` nearest the start ``q0`` (docs/theory.md §2)."""
+    return kin.q_from_n(n, chart, near=q0)
+
+
+@dataclass(frozen=True)
+class PathSamples:
+    """Steering angles and their path derivatives along a path (docs/theory.md §3).
+
+    Attributes
+    ----------
+    lam : (M,) ndarray
+        Path parameters.
+    q : (M, 2) ndarray
+        Chart points.
+    s, s_prime, s_second : (M, N) ndarray
+        ``s_i(q(λ))`` (eq. 1-2), ``ds_i/dλ = J_i q'`` and
+        ``d²s_i/dλ² = q'ᵀ ∇²s_i q' + J_i q''`` (eq. 3-4 with ``v = q'``,
+        ``a = q''``), rad.
+    U, W : (M, N) ndarray
+        The axis terms of docs/theory.md §1 with the chart's unit ``n``.
+    nz : (M,) ndarray
+        ``n_z`` of the chart's ``n`` (1 for cartesian).
+    """
+
+    lam: np.ndarray
+    q: np.ndarray
+    s: np.ndarray
+    s_prime: np.ndarray
+    s_second: np.ndarray
+    U: np.ndarray
+    W: np.ndarray
+    nz: np.ndarray
+
+
+def angle_derivatives(
+    positions: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, chart: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steering angles and their derivatives along a chart curve, vectorised.
+
+    docs/theory.md §3 with ``v = dq`` and ``a = ddq``: ``s' = J v`` and
+    ``s'' = J a + g(q, v)``, ``g_i = (U vᵀ∇²W v - W vᵀ∇²U v)/r2
+    - 2 (U Ẇ - W U̇)(U U̇ + W Ẇ)/r2²``.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    q, dq, ddq : (M, 2) ndarray
+        Chart points and their first and second derivatives along the curve.
+    chart : str
+        ``"cartesian"`` or ``"unisphere"``.
+
+    Returns
+    -------
+    s, s_prime, s_second : (M, N) ndarray
+        rad, rad per unit of the curve parameter, and per unit squared.
+    U, W : (M, N) ndarray
+    nz : (M,) ndarray
+    """
+    q = np.asarray(q, float).reshape(-1, 2)
+    v = np.asarray(dq, float).reshape(-1, 2)
+    a = np.asarray(ddq, float).reshape(-1, 2)
+    wx = positions[None, :, 0]
+    wy = positions[None, :, 1]
+    if chart == kin.CARTESIAN:
+        U = q[:, 0:1] - wx
+        W = q[:, 1:2] - wy
+        Ud = np.broadcast_to(v[:, 0:1], U.shape)
+        Wd = np.broadcast_to(v[:, 1:2], W.shape)
+        Ua = a[:, 0:1]
+        Wa = a[:, 1:2]
+        vHU = vHW = 0.0
+        nz = np.ones(q.shape[0])
+    elif chart == kin.UNISPHERE:
+        phi, theta = q[:, 0:1], q[:, 1:2]
+        sp, cp = np.sin(phi), np.cos(phi)
+        st, ct = np.sin(theta), np.cos(theta)
+        U = ct * sp - wx * cp
+        W = st * sp - wy * cp
+        dU0, dU1 = ct * cp + wx * sp, -st * sp
+        dW0, dW1 = st * cp + wy * sp, ct * sp
+        v0, v1 = v[:, 0:1], v[:, 1:2]
+        Ud = dU0 * v0 + dU1 * v1
+        Wd = dW0 * v0 + dW1 * v1
+        Ua = dU0 * a[:, 0:1] + dU1 * a[:, 1:2]
+        Wa = dW0 * a[:, 0:1] + dW1 * a[:, 1:2]
+        vHU = -U * v0 * v0 - 2.0 * st * cp * v0 * v1 - ct * sp * v1 * v1
+        vHW = -W * v0 * v0 + 2.0 * ct * cp * v0 * v1 - st * sp * v1 * v1
+        nz = cp[:, 0]
+    else:
+        raise ValueError(f"unknown chart {chart!r}")
+    r2 = U * U + W * W
+    cross = U * Wd - W * Ud
+    s = kin.angles_from_UW(U, W)
+    with np.errstate(divide="ignore", invalid="ignore"):  # NaN on a wheel itself
+        s_prime = cross / r2
+        s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
+            r2 * r2
+        )
+    return s, s_prime, s_second, U, W, nz
+
+
+def sample_path(positions: np.ndarray, path: BezierPath, lam: np.ndarray, chart: str):
+    """Angles and derivatives along ``path`` at ``lam`` (:class:`PathSamples`)."""
+    lam = np.asarray(lam, float)
+    q = path.point(lam)
+    s, s1, s2, U, W, nz = angle_derivatives(
+        positions, q, path.derivative(lam), path.second_derivative(lam), chart
+    )
+    return PathSamples(lam, q, s, s1, s2, U, W, nz)
+
+
+def path_problem(
+    samples: PathSamples,
+    limits: SteeringLimits,
+    chart: str,
+    wheel_margin: float = kin.WHEEL_CLEARANCE,
+    pole_margin: float = 0.05,
+    reference: np.ndarray | None = None,
+) -> str | None:
+    """Why a sampled path is not allowed, or ``None`` (docs/theory.md §1-2).
+
+    A path is refused when, at any sample,
+
+    * a wheel angle leaves ``[min_angle, max_angle]``;
+    * some ``W_i`` changes sign: the ICR crosses wheel i's frontier, and the wheel
+      would pass its ±90° stop (in point-turn mode this keeps the ICR inside the
+      strip between the wheel rows);
+    * the ICR comes within ``wheel_margin`` of a wheel, where that wheel's angle
+      turns arbitrarily fast (undefined on the wheel itself);
+    * (unisphere) ``phi`` comes within ``pole_margin`` of the chart's poles.
+
+    Parameters
+    ----------
+    samples : PathSamples
+    limits : SteeringLimits
+    chart : str
+    wheel_margin : float
+        m.
+    pole_margin : float
+        rad.
+    reference : (N,) ndarray, optional
+        The wheels' angles at the start, rad: each wheel's angle is followed
+        continuously from it (``kinematics.continuous_angles``), so a wheel on a stop may
+        leave it only on its own side. Without it, any representative in range is
+        accepted.
+    """
+    U, W, nz, s = samples.U, samples.W, samples.nz, samples.s
+    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(samples.s_second))):
+        return "the path is degenerate (non-finite angles)"
+    if chart == kin.UNISPHERE:
+        phi = samples.q[:, 0]
+        if np.any(phi < pole_margin) or np.any(phi > math.pi - pole_margin):
+            return "the path passes the unisphere chart's pole (the rover centre)"
+    dist = np.hypot(U, W)
+    near = dist < wheel_margin * np.abs(nz)[:, None]
+    if np.any(near):
+        i = int(np.flatnonzero(np.any(near, axis=0))[0])
+        return f"the ICR passes within {wheel_margin:g} m of wheel {i}"
+    sign = np.where(np.abs(W) < 1e-12, 0.0, np.sign(W))
+    for i in range(W.shape[1]):
+        nzs = sign[:, i][sign[:, i] != 0.0]
+        if nzs.size and np.any(nzs != nzs[0]):
+            return f"the path crosses the frontier of wheel {i}"
+    if reference is None:
+        bad = ~kin.axis_in_range(s, limits)
+    else:
+        s = kin.continuous_angles(U, W, reference)
+        bad = (s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9)
+    if np.any(bad):
+        return f"the path takes wheel {int(np.flatnonzero(np.any(bad, axis=0))[0])} out of range"
+    return None
+
+
+def chord_frame(q0: np.ndarray, q1: np.ndarray, qdot0: np.ndarray) -> tuple[float, np.ndarray]:
+    d = q1 - q0
+    D = float(np.hypot(*d))
+    speed = float(np.hypot(*qdot0))
+    if D > 1e-9:
+        return D, d / D
+    if speed > 0.0:
+        return max(5.0 * speed, 1e-3), qdot0 / speed
+    return 1e-3, np.array([1.0, 0.0])
+
+
+def bezier_from_params(
+    z: np.ndarray, q0: np.ndarray, q1: np.ndarray, qdot0: np.ndarray, moving: bool
+) -> tuple[BezierPath, float]:
+    """Control points from the optimiser's parameters; returns the path and ``λ̇(0)``.
+
+    At rest ``z = (a1, b1, a2, b2)``: ``P1 = q0 + D((1/3 + a1) e + b1 e⊥)``,
+    ``P2 = q0 + D((2/3 + a2) e + b2 e⊥)`` with ``e`` the unit chord and ``D`` its length;
+    ``z = 0`` is the straight path. Moving, ``z = (r, a2, b2)``: ``P1 = q0 + ρ D v̂``
+    with ``ρ = exp(r)/3`` and ``v̂`` the start velocity's direction, so the start
+    tangent matches the current ICR velocity and ``λ̇(0) = |q̇0| / (3 ρ D)``.
+    """
+    D, e = chord_frame(q0, q1, qdot0)
+    ep = np.array([-e[1], e[0]])
+    if moving:
+        r, a2, b2 = z
+        speed = float(np.hypot(*qdot0))
+        rho = math.exp(float(np.clip(r, -8.0, 8.0))) / 3.0
+        P1 = q0 + rho * D * qdot0 / speed
+        P2 = q0 + D * ((2.0 / 3.0 + a2) * e + b2 * ep)
+        lamdot0 = speed / (3.0 * rho * D)
+    else:
+        a1, b1, a2, b2 = z
+        P1 = q0 + D * ((1.0 / 3.0 + a1) * e + b1 * ep)
+        P2 = q0 + D * ((2.0 / 3.0 + a2) * e + b2 * ep)
+        lamdot0 = 0.0
+    return BezierPath(np.stack([q0, P1, P2, q1])), lamdot0

@@ -1,0 +1,348 @@
+"""Planning a transition of the time-optimal controller: the fastest feasible plan.
+
+From a planned ICR state ``(q, q̇)`` to rest at the target, :func:`plan_transition`
+times the straight chart path, the optimised Bézier and, from a moving start, "brake,
+then go" (:mod:`.to_search`), refuses every candidate that breaks a limit sampled at
+the controller period, and keeps the fastest (docs/theory.md §11).
+
+Pure numpy. No I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics as kin
+from .model import SteeringLimits
+from .to_options import TOOptions
+from .to_path import BezierPath, angle_derivatives, sample_path, straight_path
+from .to_search import brake_leg, optimise_path
+from .to_timing import Leg, Profile, evaluate_path
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned transition: one or two legs, each a chart path and its timing law.
+
+    Attributes
+    ----------
+    chart : str
+    legs : tuple of Leg
+        Empty for a hold (already at rest on the target). Two legs when the plan
+        first brakes to rest along the current ICR velocity and then sets off.
+    kind : str
+        ``"hold"``, ``"straight"``, ``"bezier"`` or ``"brake+straight"`` /
+        ``"brake+bezier"``.
+    hold : (2,) ndarray
+        The chart point held before the first leg starts and after the last ends
+        (the target, or the start for a hold).
+    feasible : bool
+        The paths passed :func:`path_problem`, the timing laws met every limit from
+        the actual start speed, and the plan sampled at the controller period stays
+        within the actuator's one-period limits.
+    problem : str or None
+        Why not, when not feasible.
+    rate_jump : float
+        Largest wheel-rate discontinuity at the start, rad/s (a straight path from a
+        moving start drops the start velocity's component across it).
+    times : dict
+        Total time of each candidate tried, s (``inf`` when refused).
+    problems : dict
+        Why each refused candidate was refused.
+    evaluations : int
+        TOPP evaluations used by the path optimisation(s).
+    sampled_ratio : float
+        :func:`sampled_violation` of the plan's angles sampled at the controller
+        period: at most 1 when every step is within ``Omega_max T`` and
+        ``A_max T²``.
+    """
+
+    chart: str
+    legs: tuple[Leg, ...]
+    kind: str
+    hold: np.ndarray
+    feasible: bool = True
+    problem: str | None = None
+    rate_jump: float = 0.0
+    times: dict = field(default_factory=dict)
+    problems: dict = field(default_factory=dict)
+    evaluations: int = 0
+    sampled_ratio: float = 0.0
+
+    @property
+    def total_time(self) -> float:
+        """Duration of the transition, s (0 for a hold)."""
+        return float(sum(leg.duration for leg in self.legs))
+
+    @property
+    def path(self) -> BezierPath | None:
+        """The last leg's path (the one that ends on the target), or None."""
+        return self.legs[-1].path if self.legs else None
+
+    @property
+    def profile(self) -> Profile | None:
+        """The last leg's timing law, or None."""
+        return self.legs[-1].profile if self.legs else None
+
+    def sample(self, times: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Planned chart points and velocities at times since the plan started.
+
+        Parameters
+        ----------
+        times : float or (M,) array_like
+            s. Before 0 and after :attr:`total_time` the plan rests (at the start and
+            at :attr:`hold` respectively).
+
+        Returns
+        -------
+        q, qdot : (M, 2) ndarray
+            Chart units and chart units per s.
+        """
+        tq = np.atleast_1d(np.asarray(times, dtype=float))
+        q = np.tile(np.asarray(self.hold, float), (tq.size, 1))
+        qdot = np.zeros((tq.size, 2))
+        start = 0.0
+        for i, leg in enumerate(self.legs):
+            end = start + leg.duration
+            last = i == len(self.legs) - 1
+            sel = (tq >= start) & ((tq < end) | last) if i else (tq < end) | last
+            if np.any(sel):
+                lam, lamdot, _ = leg.profile.sample(tq[sel] - start)
+                q[sel] = leg.path.point(lam)
+                qdot[sel] = leg.path.derivative(lam) * lamdot[:, None]
+            start = end
+        if self.legs:
+            done = tq >= start
+            q[done] = self.legs[-1].path.end
+            qdot[done] = 0.0
+        return q, qdot
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Planned chart point (2,) and velocity (2,) ``t`` s after the plan started."""
+        q, qdot = self.sample(t)
+        return q[0], qdot[0]
+
+
+def hold_plan(chart: str, q: np.ndarray) -> Plan:
+    return Plan(chart, (), "hold", np.asarray(q, float).copy())
+
+
+def sampled_angles(positions: np.ndarray, plan: Plan, T: float) -> np.ndarray:
+    """Planned wheel angles at ``t = 0, T, 2T, ...`` until the end of the plan.
+
+    These are exactly the angles the controller hands to eq. 9 (its clock starts at
+    the replan).
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+    plan : Plan
+    T : float
+        Controller period, s.
+
+    Returns
+    -------
+    (M, N) ndarray
+        rad; the last row is the end of the plan.
+    """
+    n = int(math.ceil(plan.total_time / T)) + 1
+    q, _ = plan.sample(np.arange(n) * T)
+    zeros = np.zeros_like(q)
+    _, _, _, U, W, _ = angle_derivatives(positions, q, zeros, zeros, plan.chart)
+    return kin.continuous_angles(U, W)
+
+
+def sampled_violation(angles: np.ndarray, limits: SteeringLimits, T: float) -> float:
+    """Largest ratio of the sampled plan to the actuator's one-period limits.
+
+    ``max(max |Δs| / (Omega_max T), max |Δ²s| / (A_max T²))`` over wheels and periods,
+    with ``Δ`` the difference between consecutive samples of ``angles`` (M, N) taken
+    at period ``T``; at most 1 means every step stays within what a ramped drive
+    can do, before eq. 9's own lag.
+    """
+    if angles.shape[0] < 2:
+        return 0.0
+    d1 = np.diff(angles, axis=0)
+    worst = float(np.max(np.abs(d1))) / (limits.max_rate * T)
+    if angles.shape[0] >= 3:
+        d2 = np.diff(angles, 2, axis=0)
+        worst = max(worst, float(np.max(np.abs(d2))) / (limits.max_accel * T * T))
+    return worst
+
+
+def _end_angles(
+    positions: np.ndarray, path: BezierPath, chart: str, reference: np.ndarray | None
+) -> np.ndarray | None:
+    """The wheels' angles at the end of ``path``, followed from ``reference`` (rad)."""
+    if reference is None:
+        return None
+    samples = sample_path(positions, path, np.linspace(0.0, 1.0, 65), chart)
+    return kin.continuous_angles(samples.U, samples.W, reference)[-1]
+
+
+def plan_transition(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    q0: np.ndarray,
+    qdot0: np.ndarray,
+    q1: np.ndarray,
+    options: TOOptions | None = None,
+    period: float = 0.2,
+    reference: np.ndarray | None = None,
+) -> Plan:
+    """The fastest feasible transition from ``(q0, q̇0)`` to rest at ``q1``.
+
+    Candidates, each timed on ``options.grid`` segments:
+
+    * ``straight``: the straight chart path. From a moving start its start speed is
+      ``q̇0`` projected on the chord; the velocity across the chord is dropped, and
+      the candidate is refused when that jump in wheel rates exceeds the
+      acceleration reserve ``accel_margin A_max period``.
+    * ``bezier``: the optimised cubic Bézier (:func:`optimise_path`), tangent to
+      ``q̇0`` from a moving start.
+    * ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
+      then the best rest-to-rest plan from there. This always exists and is the
+      fallback when the target lies behind the current motion.
+
+    A candidate is refused when its path fails :func:`path_problem`, its timing law
+    cannot start from the current speed, or its angles sampled at ``period`` break
+    ``Omega_max T`` or ``A_max T²`` (:func:`sampled_violation`). The fastest of the
+    rest wins.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    limits : SteeringLimits
+        Actuator limits (the margins are applied here).
+    chart : str
+    q0, qdot0 : (2,) array_like
+        Current planned ICR chart point and velocity.
+    q1 : (2,) array_like
+        Target chart point (the representative nearest ``q0``, docs/theory.md §2).
+    options : TOOptions, optional
+    period : float
+        Controller period ``T``, s.
+    reference : (N,) ndarray, optional
+        The wheels' angles at ``q0``, rad: each candidate must keep every wheel's
+        angle, followed continuously from it, in range (:func:`path_problem`).
+
+    Returns
+    -------
+    Plan
+        ``kind = "hold"`` when already at rest on the target. When no candidate is
+        feasible the least bad one is returned with ``feasible = False``.
+    """
+    options = options or TOOptions()
+    q0 = np.asarray(q0, float)
+    qdot0 = np.asarray(qdot0, float)
+    q1 = np.asarray(q1, float)
+    s0 = kin.steering_angles(positions, q0, chart)
+    s1 = kin.steering_angles(positions, q1, chart)
+    J0 = kin.jacobian(positions, q0, chart)
+    rate0 = J0 @ qdot0
+    moving = float(np.max(np.abs(rate0))) > 1e-9
+    if not moving and float(np.max(np.abs(kin.wrap_axis(s1 - s0)))) < 1e-9:
+        return hold_plan(chart, q0)
+    if not moving:
+        qdot0 = np.zeros(2)
+        rate0 = np.zeros_like(rate0)
+    jump_tol = options.accel_margin * limits.max_accel * period
+    times: dict = {}
+    problems: dict = {}
+    candidates: list[tuple[Plan, float]] = []
+    evaluations = 0
+
+    def add(kind: str, legs: tuple[Leg, ...], jump: float, problem: str | None) -> None:
+        ratio = math.inf
+        plan = Plan(chart, legs, kind, q1)
+        if legs and math.isfinite(plan.total_time):
+            ratio = sampled_violation(sampled_angles(positions, plan, period), limits, period)
+        if problem is None and jump > jump_tol:
+            problem = f"the path drops the start velocity (rate jump {jump:.3g} rad/s)"
+        if problem is None and ratio > 1.0 + 1e-9:
+            problem = f"sampled at {period:g} s the plan exceeds a limit ({ratio:.3f} of it)"
+        if problem is None and not legs:
+            problem = "no path"
+        times[kind] = plan.total_time if problem is None else math.inf
+        if problem is not None:
+            problems[kind] = problem
+        candidates.append((Plan(chart, legs, kind, q1, problem is None, problem, jump), ratio))
+
+    def single(kind: str, path: BezierPath, lamdot0: float, jump: float) -> None:
+        profile, problem, _ = evaluate_path(
+            positions, limits, chart, path, lamdot0, options.grid, options, jump_tol, reference
+        )
+        if profile is not None and profile.start_clamped:
+            start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
+            jump = max(jump, float(np.max(np.abs(rate0 - start_rate))))
+        legs = (Leg(path, profile),) if profile is not None else ()
+        add(kind, legs, jump, problem)
+
+    d = q1 - q0
+    D2 = float(d @ d)
+    if D2 > 1e-18:
+        lamdot0 = max(0.0, float(qdot0 @ d) / D2)
+        jump = float(np.max(np.abs(rate0 - J0 @ d * lamdot0)))
+        single("straight", straight_path(q0, q1), lamdot0, jump)
+    if options.optimise or not candidates:
+        bez, lamdot0, _, used = optimise_path(
+            positions, limits, chart, q0, qdot0, q1, options, jump_tol, reference
+        )
+        evaluations += used
+        single("bezier", bez, lamdot0, 0.0)
+    if moving:
+        brake, used = brake_leg(positions, limits, chart, q0, qdot0, options, jump_tol, reference)
+        evaluations += used
+        if brake is not None:
+            rest = plan_transition(
+                positions,
+                limits,
+                chart,
+                brake.path.end,
+                np.zeros(2),
+                q1,
+                options,
+                period,
+                _end_angles(positions, brake.path, chart, reference),
+            )
+            evaluations += rest.evaluations
+            add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
+        else:
+            problems["brake"] = "no braking leg along the current velocity is feasible"
+
+    good = [(p, r) for p, r in candidates if p.feasible]
+    if good:
+        best, ratio = min(good, key=lambda c: c[0].total_time)
+    else:
+        timed = [(p, r) for p, r in candidates if p.legs and math.isfinite(p.total_time)]
+        if not timed:
+            return Plan(
+                chart,
+                (),
+                "hold",
+                q0,
+                False,
+                "; ".join(problems.values()) or None,
+                times=times,
+                problems=problems,
+                evaluations=evaluations,
+            )
+        best, ratio = min(timed, key=lambda c: (c[0].rate_jump > jump_tol, c[1], c[0].total_time))
+    return Plan(
+        chart,
+        best.legs,
+        best.kind,
+        q1,
+        best.feasible,
+        best.problem,
+        best.rate_jump,
+        times,
+        problems,
+        evaluations,
+        ratio,
+    )

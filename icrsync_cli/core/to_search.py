@@ -1,0 +1,193 @@
+"""Searching for the time-optimal controller's paths: the optimised Bézier and the brake.
+
+:func:`optimise_path` chooses a cubic Bézier's free control points by Nelder–Mead to
+minimise its TOPP time (:mod:`.to_timing`); :func:`brake_leg` finds the shortest
+straight leg that brings a moving ICR to rest along its velocity.
+
+Pure numpy; scipy is imported lazily inside :func:`optimise_path`. No I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kinematics as kin
+from .model import SteeringLimits
+from .to_options import TOOptions, limits_for_plan
+from .to_path import BezierPath, bezier_from_params, chord_frame, straight_path
+from .to_timing import Leg, Profile, evaluate_path
+
+
+def optimise_path(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    q0: np.ndarray,
+    qdot0: np.ndarray,
+    q1: np.ndarray,
+    options: TOOptions,
+    rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
+) -> tuple[BezierPath, float, float, int]:
+    """Cubic Bézier from ``q0`` to ``q1`` that minimises the TOPP time (coarse grid).
+
+    Nelder–Mead (scipy, imported here) over the free control points of
+    :func:`bezier_from_params`, at most ``options.max_evaluations`` TOPP
+    evaluations on ``options.coarse_grid`` segments, starting from the straight path
+    (at rest) or the straight-ish Bézier tangent to the start velocity (moving).
+    Refused paths cost ``1e6`` s. ``rate_tolerance`` (rad/s) and ``reference`` (the
+    wheels' start angles) are passed to :func:`evaluate_path`.
+
+    Returns
+    -------
+    path : BezierPath
+    lamdot0 : float
+        Its start path speed, 1/s.
+    time : float
+        Its coarse-grid TOPP time, s (``inf`` if nothing feasible was found).
+    evaluations : int
+    """
+    from scipy.optimize import minimize
+
+    speed = float(np.hypot(*qdot0))
+    moving = speed > 1e-12
+    penalty = 1e6
+    count = [0]
+    best = [None, 0.0, math.inf]
+
+    def cost(z: np.ndarray) -> float:
+        count[0] += 1
+        path, lamdot0 = bezier_from_params(z, q0, q1, qdot0, moving)
+        profile, problem, _ = evaluate_path(
+            positions,
+            limits,
+            chart,
+            path,
+            lamdot0,
+            options.coarse_grid,
+            options,
+            rate_tolerance,
+            reference,
+        )
+        if problem is not None or profile is None:
+            return penalty
+        if profile.total_time < best[2]:
+            best[:] = [path, lamdot0, profile.total_time]
+        return profile.total_time
+
+    if moving:
+        # The first control leg sets λ̇(0): too short and the timing law cannot
+        # follow the start speed. Seed it from the chart distance of a linear stop
+        # (and from the chord), keep the best seed.
+        _, acc = limits_for_plan(limits, options)
+        rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
+        D, _ = chord_frame(q0, q1, qdot0)
+        r_stop = math.log(max(3.0 * 0.5 * speed * rate / acc / D, 1e-6))
+        seeds = [0.0] + [r_stop + math.log(f) for f in (1.0, 1.5, 2.25, 0.7, 3.4, 5.0)]
+        scored = []
+        for r in seeds:
+            z = np.array([r, 0.0, 0.0])
+            scored.append((cost(z), r))
+        z0 = np.array([min(scored)[1], 0.0, 0.0])
+    else:
+        z0 = np.zeros(4)
+        cost(z0)
+    budget = options.max_evaluations - count[0]
+    if budget > z0.size + 1:
+        simplex = np.vstack([z0, z0 + 0.15 * np.eye(z0.size)])
+        minimize(
+            cost,
+            z0,
+            method="Nelder-Mead",
+            options={
+                "maxfev": budget,
+                "initial_simplex": simplex,
+                "xatol": 1e-3,
+                "fatol": 1e-3,
+            },
+        )
+    path, lamdot0, t = best
+    if path is None:
+        path, lamdot0 = bezier_from_params(z0, q0, q1, qdot0, moving)
+    return path, lamdot0, t, count[0]
+
+
+def brake_leg(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    q0: np.ndarray,
+    qdot0: np.ndarray,
+    options: TOOptions,
+    rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
+) -> tuple[Leg | None, int]:
+    """The shortest straight leg that brings a moving ICR to rest along its velocity.
+
+    The path runs from ``q0`` along ``q̇0`` for a length ``L`` with start path speed
+    ``λ̇(0) = |q̇0| / L``, so the wheel rates are continuous; ``L`` is the smallest
+    (by bisection on the coarse grid, then 1% longer and checked on the fine grid)
+    from which the timing law can stop within the limits.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+    limits : SteeringLimits
+    chart : str
+    q0, qdot0 : (2,) ndarray
+        Moving start, chart units and per s.
+    options : TOOptions
+    rate_tolerance : float
+        Passed to :func:`evaluate_path`, rad/s.
+    reference : (N,) ndarray, optional
+        The wheels' start angles, passed to :func:`evaluate_path`.
+
+    Returns
+    -------
+    leg : Leg or None
+        None when no such leg passes :func:`path_problem` (e.g. it would cross a
+        frontier).
+    evaluations : int
+        TOPP evaluations used.
+    """
+    speed = float(np.hypot(*qdot0))
+    if speed <= 0.0:
+        return None, 0
+    v = qdot0 / speed
+    _, acc = limits_for_plan(limits, options)
+    rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
+    count = [0]
+
+    def attempt(L: float, segments: int) -> tuple[Profile | None, BezierPath]:
+        count[0] += 1
+        path = straight_path(q0, q0 + L * v)
+        profile, problem, _ = evaluate_path(
+            positions, limits, chart, path, speed / L, segments, options, rate_tolerance, reference
+        )
+        return (profile if problem is None else None), path
+
+    # Start from the chart distance of a linear stop and grow gently: a frontier may
+    # lie just beyond the shortest stop.
+    hi = max(0.5 * speed * rate / acc, 1e-6)
+    for _ in range(25):
+        if attempt(hi, options.coarse_grid)[0] is not None:
+            break
+        hi *= 1.2
+    else:
+        return None, count[0]
+    lo = 0.0
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if attempt(mid, options.coarse_grid)[0] is not None:
+            hi = mid
+        else:
+            lo = mid
+    L = 1.01 * hi
+    for _ in range(6):
+        profile, path = attempt(L, options.grid)
+        if profile is not None:
+            return Leg(path, profile), count[0]
+        L *= 1.02
+    return None, count[0]

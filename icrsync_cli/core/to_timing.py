@@ -1,0 +1,466 @@
+"""The timing law of the time-optimal controller (TOPP, docs/theory.md §11).
+
+Along a fixed ICR path ``q(λ)``, ``λ ∈ [0, 1]``, wheel ``i`` turns at
+``omega_i = s_i'(λ) λ̇`` and accelerates at ``s_i''(λ) λ̇² + s_i'(λ) λ̈``
+(docs/theory.md §11). Both limits are linear in ``(x, u) = (λ̇², λ̈)``, so the fastest
+timing law follows from a backward pass of controllable sets and a greedy forward
+pass over a grid (TOPP-RA), with ``u`` constant on each segment so that
+``x_{k+1} = x_k + 2 u_k Δλ_k`` is exact constant-acceleration kinematics
+(:func:`time_optimal_profile`). :func:`evaluate_path` checks a path
+(:func:`.to_path.path_problem`) and times it on a grid spaced in wheel motion.
+
+Pure numpy. No I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import SteeringLimits
+from .to_options import TOOptions, limits_for_plan
+from .to_path import BezierPath, PathSamples, angle_derivatives, path_problem, sample_path
+
+#: |s_i'| below this (rad per unit λ) is treated as zero in the timing law: the wheel's
+#: acceleration is then ``s_i'' λ̇²`` whatever ``λ̈`` is.
+_TINY_SLOPE = 1e-10
+
+#: Relative tolerance of the interval arithmetic of the timing law.
+_SET_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A timing law ``λ(t)`` along a path, on a grid of path parameters.
+
+    On segment ``k`` (between ``lam[k]`` and ``lam[k+1]``) the path acceleration
+    ``λ̈ = lamddot[k]`` is constant, so ``λ̇`` is linear in time and ``λ`` quadratic.
+
+    Attributes
+    ----------
+    lam : (K+1,) ndarray
+        Grid of path parameters, increasing from 0 to 1 (dimensionless).
+    lamdot : (K+1,) ndarray
+        Path speed ``λ̇`` at the grid points, 1/s.
+    lamddot : (K,) ndarray
+        Path acceleration ``λ̈`` on each segment, 1/s².
+    t : (K+1,) ndarray
+        Time at which each grid point is reached, s, from ``t[0] = 0``.
+    total_time : float
+        ``t[-1]``, s (``inf`` when the path cannot be completed).
+    x_lo, x_hi : (K+1,) ndarray
+        Controllable sets ``[x_lo, x_hi]`` of ``x = λ̇²`` from the backward pass:
+        from any ``x`` in them the end state is reachable within the limits, 1/s².
+    feasible : bool
+        Every controllable set was non-empty (within rounding).
+    start_clamped : bool
+        ``lamdot_start`` lay outside the first controllable set (the path cannot be
+        followed from that speed) and was clamped into it.
+    end_clamped : bool
+        ``lamdot_end`` broke the limits at the end point and was lowered.
+    """
+
+    lam: np.ndarray
+    lamdot: np.ndarray
+    lamddot: np.ndarray
+    t: np.ndarray
+    total_time: float
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    feasible: bool = True
+    start_clamped: bool = False
+    end_clamped: bool = False
+
+    def sample(self, times: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``λ``, ``λ̇`` and ``λ̈`` at arbitrary times (exact within each segment).
+
+        Parameters
+        ----------
+        times : float or (M,) array_like
+            Times since the start of the profile, s. Before 0 the start is returned,
+            after ``total_time`` the end (``λ = 1``, ``λ̇ = lamdot[-1]``).
+
+        Returns
+        -------
+        lam, lamdot, lamddot : (M,) ndarray
+            Dimensionless, 1/s, 1/s² (``λ̈ = 0`` outside the profile).
+        """
+        tq = np.atleast_1d(np.asarray(times, dtype=float))
+        K = self.lamddot.size
+        if K == 0 or not math.isfinite(self.total_time):
+            zeros = np.zeros_like(tq)
+            return np.full_like(tq, self.lam[0]), zeros, zeros
+        k = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, K - 1)
+        tau = np.clip(tq - self.t[k], 0.0, None)
+        tau = np.minimum(tau, self.t[k + 1] - self.t[k])
+        u = self.lamddot[k]
+        v0 = self.lamdot[k]
+        lam = self.lam[k] + v0 * tau + 0.5 * u * tau * tau
+        lam = np.clip(lam, self.lam[k], self.lam[k + 1])
+        lamdot = np.maximum(v0 + u * tau, 0.0)
+        lamddot = u.copy()
+        after = tq >= self.total_time
+        lam = np.where(after, self.lam[-1], lam)
+        lamdot = np.where(after, self.lamdot[-1], lamdot)
+        lamddot = np.where(after | (tq < 0.0), 0.0, lamddot)
+        return lam, lamdot, lamddot
+
+    def wheel_rates(self, s_prime: np.ndarray, s_second: np.ndarray):
+        """Wheel rates and accelerations at the grid points, for checking the limits.
+
+        Parameters
+        ----------
+        s_prime, s_second : (K+1, N) ndarray
+            ``ds_i/dλ`` and ``d²s_i/dλ²`` on this profile's grid, rad.
+
+        Returns
+        -------
+        omega : (K+1, N) ndarray
+            ``s_i' λ̇`` at every grid point, rad/s.
+        accel_start, accel_end : (K, N) ndarray
+            ``s_i'' λ̇² + s_i' λ̈`` with segment k's ``λ̈`` at its start (grid point
+            k) and at its end (grid point k+1), rad/s².
+        """
+        sp = np.asarray(s_prime, float).reshape(self.lam.size, -1)
+        ss = np.asarray(s_second, float).reshape(self.lam.size, -1)
+        x = self.lamdot**2
+        u = self.lamddot[:, None]
+        omega = sp * self.lamdot[:, None]
+        accel_start = ss[:-1] * x[:-1, None] + sp[:-1] * u
+        accel_end = ss[1:] * x[1:, None] + sp[1:] * u
+        return omega, accel_start, accel_end
+
+
+def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
+    """Admissible ``u`` intervals of rows ``|alpha x + beta u| <= a_max``, and the ``x`` cap.
+
+    For ``beta != 0`` a row reads ``u ∈ [m x - h, m x + h]`` with ``m = -alpha/beta``
+    and ``h = a_max/|beta|``; all rows of a stage admit a common ``u`` iff for every
+    pair ``(m_i - m_j) x <= h_i + h_j``. A row with ``beta ≈ 0`` caps ``x`` alone,
+    ``|alpha| x <= a_max``.
+
+    Parameters
+    ----------
+    alpha, beta : (S, R) ndarray
+        Coefficients of ``x = λ̇²`` and ``u = λ̈`` of R rows at S stages, rad.
+    a_max : float
+        rad/s².
+
+    Returns
+    -------
+    m, half : (S, R) ndarray
+    x_cap : (S,) ndarray
+        Largest ``x`` at which the rows admit a common ``u``, 1/s².
+    """
+    ab = np.abs(beta)
+    zero = ab < _TINY_SLOPE
+    bf = np.where(zero, _TINY_SLOPE, ab)
+    sgn = np.where(beta < 0.0, -1.0, 1.0)
+    m = -alpha / (sgn * bf)
+    half = a_max / bf
+    dm = m[:, :, None] - m[:, None, :]
+    width = half[:, :, None] + half[:, None, :]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        pair = np.where(dm > 0.0, width / dm, np.inf)
+    x_cap = pair.reshape(m.shape[0], -1).min(axis=1)
+    with np.errstate(divide="ignore", over="ignore"):
+        lone = np.where(zero & (np.abs(alpha) > 0.0), a_max / np.abs(alpha), np.inf)
+    return m, half, np.minimum(x_cap, lone.min(axis=1))
+
+
+def time_optimal_profile(
+    s_prime: np.ndarray,
+    s_second: np.ndarray,
+    lam_grid: np.ndarray,
+    omega_max: float,
+    a_max: float,
+    lamdot_start: float = 0.0,
+    lamdot_end: float = 0.0,
+) -> Profile:
+    """Fastest timing law ``λ(t)`` along a fixed path under rate and acceleration limits.
+
+    The TOPP of docs/theory.md §11 solved by reachability analysis (TOPP-RA). With
+    ``x = λ̇²`` and ``u = λ̈``, ``u_k`` constant on segment ``k`` so that
+    ``x_{k+1} = x_k + 2 u_k Δλ_k``, every wheel must satisfy
+
+    * ``|s_i'(λ_k)| sqrt(x_k) <= omega_max`` at every grid point (the velocity limit
+      curve), and
+    * ``|s_i''(λ_k) x_k + s_i'(λ_k) u_k| <= a_max`` and
+      ``|s_i''(λ_{k+1}) x_{k+1} + s_i'(λ_{k+1}) u_k| <= a_max``: the acceleration
+      limit at both ends of each segment (first-order interpolation; the second
+      is again linear in ``(x_k, u_k)``, with ``beta = s_i' + 2Δλ s_i''``).
+
+    Each of these 2N rows ``|alpha x + beta u| <= a_max`` reads
+    ``u ∈ [m x - a_max/|beta|, m x + a_max/|beta|]`` with ``m = -alpha/beta``; a row
+    with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
+
+    1. The largest admissible ``x`` at each stage (velocity and acceleration limit
+       curves; the rows admit a common ``u`` iff for every pair ``i, j``
+       ``(m_i - m_j) x <= a_max (1/|beta_i| + 1/|beta_j|)``).
+    2. Backward pass from ``x_K = lamdot_end²``: the controllable set
+       ``K_k = {x : ∃u admissible, x + 2Δu ∈ K_{k+1}}``, an interval since every
+       constraint is linear in ``x``.
+    3. Forward pass from ``x_0 = lamdot_start²``: the largest admissible ``u`` that
+       keeps ``x_{k+1}`` in ``K_{k+1}``. This is the classic maximum-acceleration
+       forward / maximum-deceleration backward integration, taking the minimum.
+
+    Vectorised over wheels; one short Python loop per pass.
+
+    Parameters
+    ----------
+    s_prime : (K+1, N) or (K+1,) ndarray
+        ``ds_i/dλ`` at the grid points, rad (per unit λ).
+    s_second : (K+1, N) or (K+1,) ndarray
+        ``d²s_i/dλ²`` at the grid points, rad.
+    lam_grid : (K+1,) ndarray
+        Increasing grid of path parameters, usually ``linspace(0, 1, K+1)``.
+    omega_max : float
+        Steering rate limit, rad/s (apply any safety margin before calling).
+    a_max : float
+        Steering acceleration limit, rad/s².
+    lamdot_start, lamdot_end : float
+        Path speed at the start and at the end, 1/s, ``>= 0``.
+
+    Returns
+    -------
+    Profile
+        With ``start_clamped`` set (and ``lamdot[0]`` lowered or raised into the
+        controllable set) when the path cannot be followed from ``lamdot_start``, and
+        ``feasible = False`` when some controllable set was empty; the profile then
+        takes the least violating action and the caller should not trust it.
+    """
+    lam = np.asarray(lam_grid, dtype=float)
+    sp = np.asarray(s_prime, dtype=float)
+    ss = np.asarray(s_second, dtype=float)
+    if sp.ndim == 1:
+        sp = sp[:, None]
+        ss = ss[:, None]
+    if lam.ndim != 1 or lam.size < 2 or sp.shape[0] != lam.size or ss.shape != sp.shape:
+        raise ValueError("s_prime, s_second must be (K+1, N) and lam_grid (K+1,), K >= 1")
+    delta = np.diff(lam)
+    if np.any(delta <= 0.0):
+        raise ValueError("lam_grid must increase strictly")
+    if omega_max <= 0.0 or a_max <= 0.0:
+        raise ValueError("omega_max and a_max must be positive")
+    K = lam.size - 1
+
+    two_d = 2.0 * delta  # (K,)
+
+    # 1. Velocity and acceleration limit curves. Segment k holds u constant, and the
+    # acceleration limit is imposed at both of its ends (first-order interpolation,
+    # as in TOPP-RA): at λ_{k+1} it reads |s'' (x_k + 2Δu) + s' u| <= A, which is
+    # again linear in (x_k, u). So stage k has 2N rows |alpha x + beta u| <= A.
+    alpha = np.concatenate([ss[:-1], ss[1:]], axis=1)  # (K, 2N)
+    beta = np.concatenate([sp[:-1], sp[1:] + two_d[:, None] * ss[1:]], axis=1)
+    m, half, x_acc = _acceleration_rows(alpha, beta, a_max)
+    _, _, x_acc_end = _acceleration_rows(ss[-1:], sp[-1:], a_max)
+    peak = np.abs(sp).max(axis=1)
+    with np.errstate(divide="ignore"):
+        x_max = np.where(peak > 0.0, (omega_max / np.maximum(peak, 1e-300)) ** 2, np.inf)
+    x_max = np.minimum(x_max, np.concatenate([x_acc, x_acc_end]))
+
+    # 2. Backward pass: controllable sets.
+    c = 1.0 + two_d[:, None] * m  # x_{k+1} = c x + 2Δ(u - m x), (K, 2N)
+    c = np.where(np.abs(c) < 1e-15, 1e-15, c)
+    ic = 1.0 / c
+    w = two_d[:, None] * half
+    x_lo = np.zeros(K + 1)
+    x_hi = np.zeros(K + 1)
+    feasible = True
+    x_end = float(lamdot_end) ** 2
+    end_clamped = x_end > x_max[K] * (1.0 + 1e-9)
+    x_end = min(x_end, float(x_max[K]))
+    x_lo[K] = x_hi[K] = x_end
+    lo, hi = x_end, x_end
+    # Plain Python floats: N is small, and per-element numpy calls would dominate.
+    w_rows, ic_rows, xm = w.tolist(), ic.tolist(), x_max.tolist()
+    for k in range(K - 1, -1, -1):
+        new_lo, new_hi = 0.0, xm[k]
+        for wi, ci in zip(w_rows[k], ic_rows[k], strict=True):
+            a = (lo - wi) * ci
+            b = (hi + wi) * ci
+            if ci < 0.0:
+                a, b = b, a
+            if a > new_lo:
+                new_lo = a
+            if b < new_hi:
+                new_hi = b
+        if new_lo > new_hi:
+            if new_lo > new_hi + _SET_TOL * max(1.0, abs(new_hi)) + 1e-300:
+                feasible = False
+            new_lo = new_hi = max(0.0, min(new_lo, new_hi))
+        lo, hi = new_lo, new_hi
+        x_lo[k], x_hi[k] = lo, hi
+
+    # 3. Forward pass: greedy maximal acceleration.
+    x = np.empty(K + 1)
+    x0 = float(lamdot_start) ** 2
+    tol0 = 1e-9 * max(x_hi[0], 1e-12)
+    start_clamped = x0 > x_hi[0] + tol0 or x0 < x_lo[0] - tol0
+    x[0] = min(max(x0, x_lo[0]), x_hi[0])
+    top_rows, cap_rows = m.tolist(), half.tolist()
+    lo_l, hi_l, two_l = x_lo.tolist(), x_hi.tolist(), two_d.tolist()
+    xk = float(x[0])
+    for k in range(K):
+        u = (hi_l[k + 1] - xk) / two_l[k]
+        for mi, hi_i in zip(top_rows[k], cap_rows[k], strict=True):
+            ui = mi * xk + hi_i
+            if ui < u:
+                u = ui
+        u = max(u, (lo_l[k + 1] - xk) / two_l[k])  # only binds when infeasible
+        xk = max(0.0, xk + two_l[k] * u)
+        x[k + 1] = xk
+    x[K] = x_end
+    lamdot = np.sqrt(x)
+    lamddot = (x[1:] - x[:-1]) / two_d
+    speed_sum = lamdot[:-1] + lamdot[1:]
+    with np.errstate(divide="ignore"):
+        dt = np.where(speed_sum > 0.0, two_d / np.maximum(speed_sum, 1e-300), np.inf)
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    total = float(t[-1])
+    if not math.isfinite(total):
+        feasible = False
+    return Profile(
+        lam=lam.copy(),
+        lamdot=lamdot,
+        lamddot=lamddot,
+        t=t,
+        total_time=total,
+        x_lo=x_lo,
+        x_hi=x_hi,
+        feasible=feasible,
+        start_clamped=bool(start_clamped),
+        end_clamped=bool(end_clamped),
+    )
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One piece of a plan: a chart path and its timing law.
+
+    Attributes
+    ----------
+    path : BezierPath
+    profile : Profile
+    """
+
+    path: BezierPath
+    profile: Profile
+
+    @property
+    def duration(self) -> float:
+        """s."""
+        return self.profile.total_time
+
+
+def adapted_grid(
+    positions: np.ndarray, path: BezierPath, chart: str, segments: int, oversample: int = 4
+) -> np.ndarray:
+    """Grid of path parameters spaced evenly in wheel motion rather than in ``λ``.
+
+    A Bézier's parameter speed varies along the curve, and the wheel rates vary much
+    more (a wheel near the ICR turns fast). The timing law only enforces the limits
+    at grid points, so the grid is spaced evenly in the weighted arc length
+    ``∫ (max_i |s_i'(λ)| + w̄/4) dλ``, where ``w̄`` is the mean of the first term:
+    dense where some wheel turns fast, never empty where none does.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+    path : BezierPath
+    chart : str
+    segments : int
+        Segments of the returned grid.
+    oversample : int
+        Dense samples per segment used to measure the arc length.
+
+    Returns
+    -------
+    (segments + 1,) ndarray
+        Strictly increasing, from 0 to 1.
+    """
+    dense = np.linspace(0.0, 1.0, oversample * segments + 1)
+    _, s1, _, _, _, _ = angle_derivatives(
+        positions, path.point(dense), path.derivative(dense), path.second_derivative(dense), chart
+    )
+    rate = np.max(np.abs(s1), axis=1)
+    if not np.all(np.isfinite(rate)) or float(np.mean(rate)) <= 0.0:
+        return np.linspace(0.0, 1.0, segments + 1)
+    rate = rate + 0.25 * float(np.mean(rate))
+    length = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(dense))])
+    grid = np.interp(np.linspace(0.0, length[-1], segments + 1), length, dense)
+    grid[0], grid[-1] = 0.0, 1.0
+    if np.any(np.diff(grid) <= 0.0):
+        return np.linspace(0.0, 1.0, segments + 1)
+    return grid
+
+
+def evaluate_path(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    path: BezierPath,
+    lamdot_start: float,
+    segments: int,
+    options: TOOptions,
+    rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
+) -> tuple[Profile | None, str | None, PathSamples]:
+    """Feasibility check and timing law of one path on an :func:`adapted_grid`.
+
+    Besides :func:`path_problem`, a path whose parameter speed ``|q'(λ)|`` drops
+    below ``options.min_speed_ratio`` of its largest value is refused: near such a
+    cusp the wheels reverse within a few grid points, and the limits hold only at
+    the grid points.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+    limits : SteeringLimits
+        The actuator's limits (the margins of ``options`` are applied here).
+    chart : str
+    path : BezierPath
+    lamdot_start : float
+        Path speed at the start, 1/s.
+    segments : int
+        Grid segments.
+    options : TOOptions
+    rate_tolerance : float
+        A start speed above the first controllable set is accepted (and clamped)
+        when the wheel-rate jump it causes is at most this, rad/s: a moving start
+        taken between the grid points of the previous plan may sit a hair above the
+        velocity limit.
+    reference : (N,) ndarray, optional
+        The wheels' angles at the start, for :func:`path_problem`.
+
+    Returns
+    -------
+    profile : Profile or None
+        ``None`` when the path is refused.
+    problem : str or None
+    samples : PathSamples
+    """
+    lam = adapted_grid(positions, path, chart, segments)
+    samples = sample_path(positions, path, lam, chart)
+    problem = path_problem(
+        samples, limits, chart, options.wheel_margin, options.pole_margin, reference
+    )
+    if problem is None:
+        speed = np.hypot(*path.derivative(np.linspace(0.0, 1.0, 4 * segments + 1)).T)
+        if float(np.min(speed)) < options.min_speed_ratio * float(np.max(speed)):
+            problem = "the path has a cusp (its parameter speed nearly vanishes)"
+    if problem is not None:
+        return None, problem, samples
+    om, acc = limits_for_plan(limits, options)
+    profile = time_optimal_profile(
+        samples.s_prime, samples.s_second, lam, om, acc, lamdot_start=lamdot_start
+    )
+    if not profile.feasible:
+        return profile, "no timing law meets the limits along this path", samples
+    if profile.start_clamped:
+        jump = abs(lamdot_start - profile.lamdot[0]) * float(np.max(np.abs(samples.s_prime[0])))
+        if jump > rate_tolerance:
+            return profile, "the path cannot be followed from the current speed", samples
+    return profile, None, samples
