@@ -259,7 +259,7 @@ CONTROLLER_HELP = (
     "sm: the paper's synchronized method; nm: its naive baseline (eq. 15); "
     "to: time-optimal synchronized (beyond the paper)."
 )
-#: Kept in step with ``controllers.CONTROLLERS`` by a test; importing the
+#: Kept in step with ``registry.CONTROLLERS`` by a test; importing the
 #: controllers here would load numpy before `--help`.
 CONTROLLER_NAMES = ["sm", "nm", "to", "ss"]
 
