@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .core.model import Rover, Sequence
 from .core.registry import make_controller
@@ -157,7 +158,12 @@ def execute(
             if on_period is not None:
                 on_period(done[0], total)
 
-        return simulate(rover, sequence, controller, rng, sink=step_sink, should_stop=should_stop)
+        # One BLAS thread: the per-period algebra is on 4×4 and (N, 2) arrays, where
+        # threads cost more than they save, and far more on a loaded machine.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return simulate(
+                rover, sequence, controller, rng, sink=step_sink, should_stop=should_stop
+            )
 
     if request.out is None:
         result = run(None)

@@ -390,6 +390,43 @@ def test_steering_rmse_one_perturbed_wheel_random(P, x, y, data):
     assert 0.0 < rmse <= bound * (1 + 1e-9)
 
 
+unit_vectors = st.tuples(*[st.floats(-1.0, 1.0)] * 3).map(np.array)
+
+
+@PROPERTY
+@given(v=unit_vectors, sign=st.sampled_from([1.0, -1.0]))
+def test_tangent_basis_is_orthonormal_and_tangent(v, sign):
+    """The fit's tangent plane (docs/theory.md §9): e1, e2 orthonormal and orthogonal to n,
+    over the whole sphere, including the poles, the equator and ``n_z = ±0``."""
+    assume(np.linalg.norm(v) > 1e-3)
+    n = v / np.linalg.norm(v)
+    n[2] = sign * abs(n[2]) if n[2] != 0.0 else sign * 0.0
+    E = np.array(kin.tangent_basis(*n)).T  # columns e1, e2
+    frame = np.column_stack([E, n])
+    np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-14)
+    # Elementwise: on a stack of points (a run axis) it is the same, row by row.
+    stack = np.array(kin.tangent_basis(*np.stack([n, -n], axis=1)))  # (2, 3, runs)
+    np.testing.assert_array_equal(stack[:, :, 0].T, E)
+    np.testing.assert_allclose(stack[:, :, 1] @ n, 0.0, atol=1e-14)
+
+
+@PROPERTY
+@given(P=rovers(), x=coord, y=coord, data=st.data())
+def test_fit_rmse_is_the_steering_rmse_at_the_fit(P, x, y, data):
+    """docs/theory.md §9: fit_icr_rmse's RMSE is steering_rmse at its own ICR, fit_icr
+    returns that ICR, and refitting from it does not raise the RMSE."""
+    n_true = kin.icr_to_n((x, y))
+    assume(far_from_wheels(P, n_true, 0.3))
+    s = kin.steering_angles_from_n(P, n_true)
+    noise = np.array(data.draw(st.lists(st.floats(-0.01, 0.01), min_size=len(P), max_size=len(P))))
+    s = s + noise
+    n, rmse = kin.fit_icr_rmse(P, s, n_true, iterations=8)
+    assert rmse == pytest.approx(kin.steering_rmse(P, s, n), rel=1e-9, abs=1e-15)
+    assert kin.sphere_distance(kin.fit_icr(P, s, n_true, iterations=8), n) == 0.0
+    assert kin.steering_rmse(P, s, kin.fit_icr(P, s, n)) <= rmse * (1 + 1e-9) + 1e-15
+    assert rmse <= kin.steering_rmse(P, s, n_true) * (1 + 1e-9) + 1e-15
+
+
 @pytest.mark.parametrize("angle", [1e-9, 1e-7, 1e-5, 1e-3, 0.1, 1.0, math.pi / 2])
 def test_sphere_distance_resolves_small_angles(angle):
     """docs/theory.md §1/§9: sphere_distance is the projective angle, to 1e-10 rad absolute.

@@ -102,3 +102,24 @@ def test_non_finite_step_stops_with_a_clear_error_and_keeps_the_log(
     assert not log.truncated
     times = [m["t"] for m in log.topics["/steering/actual"]]
     assert times and max(times) == pytest.approx(12.0)
+
+
+def test_a_run_keeps_blas_to_one_thread():
+    """The per-period algebra runs on one BLAS thread, whatever the environment asks:
+    threads on 4×4 systems cost more than they save, most on a loaded machine."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads():
+        info = threadpoolctl.threadpool_info()
+        return [i["num_threads"] for i in info if i["user_api"] == "blas"]
+
+    seen = []
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        sequence = _sequence("point_turn", [[0.0, 0.0], [1.0, 0.0]], gap=1.0)
+        execute(
+            RunRequest(sequence, default_rover(), "sm"),
+            on_period=lambda done, total: seen.extend(blas_threads()),
+        )
+        assert blas_threads() == before  # the limit is lifted after the run
+    assert seen and set(seen) == {1}

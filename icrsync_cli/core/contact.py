@@ -362,26 +362,6 @@ def _rms_radius(p: np.ndarray) -> float:
     return length if length > 0.0 else 1.0
 
 
-try:  # the LAPACK gufuncs behind np.linalg.svd and np.linalg.solve, without checks
-    from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
-    from numpy.linalg._umath_linalg import svd as _gufunc_svd
-
-    def _singular_values(a: np.ndarray) -> np.ndarray:
-        """``np.linalg.svd(a, compute_uv=False)`` of a finite (3, 3) matrix."""
-        return _gufunc_svd(a, signature="d->d")
-
-    def _solve_vector(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``np.linalg.solve(a, b)`` for a regular (3, 3) ``a`` and a vector ``b``."""
-        return _gufunc_solve1(a, b, signature="dd->d")
-
-except ImportError:  # pragma: no cover - a numpy without these private names
-
-    def _singular_values(a: np.ndarray) -> np.ndarray:
-        return np.linalg.svd(a, compute_uv=False)
-
-    _solve_vector = np.linalg.solve
-
-
 def _solve_contact(
     p: np.ndarray,
     s: np.ndarray,
@@ -419,9 +399,9 @@ def _solve_contact(
     d = np.array([1.0, 1.0, 1.0 / length])
     a_s = a * d[:, None] * d[None, :]
     b_s = b * d
-    sv = _singular_values(a_s)
+    sv = np.linalg.svd(a_s, compute_uv=False)
     if sv[0] > 0.0 and sv[-1] > _RCOND * sv[0]:
-        xi_s = _solve_vector(a_s, b_s)
+        xi_s = np.linalg.solve(a_s, b_s)
     elif sv[0] > 0.0:
         xi_s = np.linalg.lstsq(a_s, b_s, rcond=_RCOND)[0]
     else:  # A == 0: no stiffness at all; every twist balances, take the smallest.

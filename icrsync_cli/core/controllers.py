@@ -822,9 +822,8 @@ class NaiveController:
             P, fitted = self.positions, angle
         else:
             P, fitted = self.positions[self.active], angle[self.active]
-        # fit_icr, not the fast fit_icr_rmse: five iterations do not converge where
-        # the wheels disagree (a blocked one), and there two paths that round
-        # differently can end up apart, and so can the drive speeds.
+        # Five warm-started iterations; where the wheels disagree (a blocked one) they
+        # need not converge, and the drive speeds follow this fit, not the best one.
         self._fit_n = kin.fit_icr(P, fitted, n0=self._fit_n, iterations=5)
         return Command(
             rate=rate, angle=np.where(self.active, self.target_angles, np.nan), icr=self._fit_n

@@ -907,43 +907,30 @@ def _point_problem(positions: np.ndarray, limits: SteeringLimits, n: np.ndarray)
 # ---------------------------------------------------------------------------
 
 
-def _tangent_basis(n: np.ndarray) -> np.ndarray:
-    """Two unit vectors orthogonal to ``n`` and to each other, shape (3, 2).
+def tangent_basis(nx, ny, nz):
+    """An orthonormal basis ``e1``, ``e2`` of the tangent plane at the unit vector ``n``.
 
-    ``e1 = n × e_k / |n × e_k|`` (``e_k`` the axis of the smallest ``|n_k|``) and
-    ``e2 = n × e1``, with the cross products written out (``np.cross`` costs ~20 µs on
-    3-vectors) but otherwise the same floating-point operations.
+    ``e1`` and ``e2`` are orthogonal to ``n`` and to each other, from the branch-free
+    construction of Duff et al. (2017): with ``σ = sign(n_z)`` (the sign of a zero
+    counts) and ``a = -1 / (σ + n_z)``, ``b = n_x n_y a``,
+    ``e1 = (1 + σ n_x² a, σ b, -σ n_x)`` and ``e2 = (b, σ + n_y² a, -n_y)``. It is
+    accurate over the whole sphere (``σ + n_z`` never cancels). Elementwise, so the
+    components may be floats or arrays of one shape (one ``n`` per run).
+
+    Parameters
+    ----------
+    nx, ny, nz : float or ndarray
+        Components of unit vectors.
+
+    Returns
+    -------
+    e1, e2 : tuple of 3 floats or ndarrays
+        The components of each basis vector, shaped like ``nx``.
     """
-    nx, ny, nz = (float(c) for c in n)
-    ax, ay, az = abs(nx), abs(ny), abs(nz)
-    if ax <= ay and ax <= az:
-        e1 = np.array([0.0, nz, -ny])  # n × (1, 0, 0)
-    elif ay <= az:
-        e1 = np.array([-nz, 0.0, nx])  # n × (0, 1, 0)
-    else:
-        e1 = np.array([ny, -nx, 0.0])  # n × (0, 0, 1)
-    e1 /= np.linalg.norm(e1)
-    a, b, c = (float(x) for x in e1)
-    e2 = np.array([ny * c - nz * b, nz * a - nx * c, nx * b - ny * a])
-    return np.stack([e1, e2], axis=1)
-
-
-def _tangent_pair(nx: float, ny: float, nz: float):
-    """``_tangent_basis`` on scalars: ``e1 = n × e_k / |n × e_k|`` and ``e2 = n × e1``.
-
-    ``e_k`` is the coordinate axis along the smallest ``|n_k|`` (the first on ties).
-    The cross products are written out: ``np.cross`` costs ~20 µs on 3-vectors.
-    """
-    ax, ay, az = abs(nx), abs(ny), abs(nz)
-    if ax <= ay and ax <= az:
-        a, b, c = 0.0, nz, -ny  # n × (1, 0, 0)
-    elif ay <= az:
-        a, b, c = -nz, 0.0, nx  # n × (0, 1, 0)
-    else:
-        a, b, c = ny, -nx, 0.0  # n × (0, 0, 1)
-    norm = math.sqrt(a * a + b * b + c * c)
-    a, b, c = a / norm, b / norm, c / norm
-    return (a, b, c), (ny * c - nz * b, nz * a - nx * c, nx * b - ny * a)
+    sigma = np.copysign(1.0, nz)
+    a = -1.0 / (sigma + nz)
+    b = nx * ny * a
+    return (1.0 + sigma * nx * nx * a, sigma * b, -sigma * nx), (b, sigma + ny * ny * a, -ny)
 
 
 def axis_intersections(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -1008,14 +995,20 @@ def _wrapped_residual(Z: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 def _fit(
     positions: np.ndarray, angles: np.ndarray, n: np.ndarray, iterations: int, tol: float
-) -> tuple[tuple[float, float, float], float]:
+) -> tuple[np.ndarray, float]:
     """Levenberg-Marquardt core of ``fit_icr``: unit ``n`` (any sign) and its cost.
 
-    The angle residuals and their derivatives along the tangent plane use
-    ``Z_i = W_i - i U_i = (n_y - i n_x) - n_z b_i`` with ``b_i = wy_i - i wx_i``, so
-    that ``s_i = arg Z_i`` and ``∂s_i/∂n · e = Im((e_y - i e_x - e_z b_i) / Z_i)``.
-    The iteration (damping, acceptance, stopping) is that of ``fit_icr``; only the
-    rounding differs. ``cost = Σ_i wrap(s_i(n) - s_i)²`` at the returned ``n``.
+    Minimises ``cost = Σ_i wrap(s_i(n) - s_i)²`` on the sphere, with steps in the
+    tangent plane at the current ``n`` (``tangent_basis``, a gnomonic chart, so the
+    parallel-wheel case needs no special handling). The residuals and their
+    derivatives along the tangent plane use
+    ``Z_i = W_i - i U_i = (n_y - i n_x) - n_z b_i`` with ``b_i = wy_i - i wx_i``
+    (docs/theory.md §1), so that ``s_i = arg Z_i`` and
+    ``∂s_i/∂n · e = Im((e_y - i e_x - e_z b_i) / Z_i)``. The damped 2×2 normal
+    equations ``(H + μ (tr H + 1e-12) I) step = -grad`` are solved in closed form.
+    A step is kept when it does not raise the cost (then ``μ`` shrinks by 0.3),
+    else ``μ`` grows tenfold, at most 8 times; the fit stops when no step is kept
+    or the step is shorter than ``tol``.
     """
     b = positions[:, 1] - 1j * positions[:, 0]
     nx, ny, nz = (float(c) for c in n)
@@ -1026,14 +1019,12 @@ def _fit(
     cost = float(r @ r)
     mu = 1e-6
     for _ in range(iterations):
-        (e1x, e1y, e1z), (e2x, e2y, e2z) = _tangent_pair(nx, ny, nz)
+        (e1x, e1y, e1z), (e2x, e2y, e2z) = (map(float, e) for e in tangent_basis(nx, ny, nz))
         # A = ∂s/∂n · [e1, e2], shape (N, 2)
         dZ = np.array([complex(e1y, -e1x), complex(e2y, -e2x)]) - b[:, None] * np.array([e1z, e2z])
         A = (dZ / Z[:, None]).imag
-        H = A.T @ A
-        grad = A.T @ r
-        h00, h01, h11 = float(H[0, 0]), float(H[0, 1]), float(H[1, 1])
-        g0, g1 = float(grad[0]), float(grad[1])
+        (h00, h01), (_, h11) = (A.T @ A).tolist()
+        g0, g1 = (A.T @ r).tolist()
         trace = h00 + h11 + 1e-12
         improved = False
         for _ in range(8):
@@ -1059,7 +1050,7 @@ def _fit(
             mu *= 10.0
         if not improved or math.sqrt(s0 * s0 + s1 * s1) < tol:
             break
-    return (nx, ny, nz), cost
+    return np.array([nx, ny, nz]), cost
 
 
 def fit_icr(
@@ -1071,9 +1062,8 @@ def fit_icr(
 ) -> np.ndarray:
     """The ICR that best explains a set of steering angles (docs/theory.md §9).
 
-    Minimises ``Σ_i wrap(s_i(n) - s_i)²`` by Levenberg-Marquardt on the sphere, with
-    steps in the tangent plane at the current ``n`` (a gnomonic chart, so the
-    parallel-wheel case needs no special handling).
+    Minimises ``Σ_i wrap(s_i(n) - s_i)²`` by Levenberg-Marquardt on the sphere
+    (``_fit``).
 
     Parameters
     ----------
@@ -1093,79 +1083,7 @@ def fit_icr(
     ndarray, shape (3,)
         Unit homogeneous ICR, canonical sign.
     """
-    angles = np.asarray(angles, dtype=float)
-    n = initial_icr(positions, angles) if n0 is None else np.asarray(n0, float)
-    n = n / np.linalg.norm(n)
-    wx, wy = positions[:, 0], positions[:, 1]
-
-    def residual(m: np.ndarray):
-        # wrap_axis(steering_angles_from_n(positions, m) - angles), and U, W
-        U = m[0] - wx * m[2]
-        W = m[1] - wy * m[2]
-        return wrap_axis(angles_from_UW(U, W) - angles), U, W
-
-    r, U, W = residual(n)
-    cost = float(r @ r)
-    mu = 1e-6
-    for _ in range(iterations):
-        B = _tangent_basis(n)
-        A = _angle_gradient_from_UW(positions, U, W) @ B  # (N, 2)
-        H = A.T @ A
-        grad = A.T @ r
-        trace = H[0, 0] + H[1, 1]
-        improved = False
-        for _ in range(8):
-            damped = H.copy()  # H + mu (trace H + 1e-12) I
-            d = mu * (trace + 1e-12)
-            damped[0, 0] += d
-            damped[1, 1] += d
-            step = -_solve_vector(damped, grad)
-            cand = n + B @ step
-            cand /= np.linalg.norm(cand)
-            rc, Uc, Wc = residual(cand)
-            cc = float(rc @ rc)
-            if cc <= cost:
-                n, r, cost, U, W = cand, rc, cc, Uc, Wc
-                mu = max(mu * 0.3, 1e-12)
-                improved = True
-                break
-            mu *= 10.0
-        if not improved or float(np.linalg.norm(step)) < tol:
-            break
-    return canonical_n(n)
-
-
-try:  # the LAPACK gufunc behind np.linalg.solve(a, b) for a vector b, without checks
-    from numpy.linalg._umath_linalg import solve1 as _gufunc_solve1
-
-    def _solve_vector(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``np.linalg.solve(a, b)`` for a regular (2, 2) ``a`` and a vector ``b``."""
-        return _gufunc_solve1(a, b, signature="dd->d")
-
-except ImportError:  # pragma: no cover - a numpy without the private module
-    _solve_vector = np.linalg.solve
-
-
-def _angle_gradient_from_UW(positions: np.ndarray, U: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``_homogeneous_angle_gradient`` from ``U`` and ``W`` already at hand, (N, 3)."""
-    r2 = U * U + W * W
-    grad = np.empty((positions.shape[0], 3))
-    grad[:, 0] = -W
-    grad[:, 1] = U
-    grad[:, 2] = -U * positions[:, 1] + W * positions[:, 0]
-    return grad / r2[:, None]
-
-
-def _homogeneous_angle_gradient(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """``∂s_i/∂n`` for an unnormalised homogeneous ``n``, shape (N, 3)."""
-    U, W = axis_terms(positions, n)
-    r2 = U * U + W * W
-    grad = np.empty((positions.shape[0], 3))
-    # ∂U/∂n = (1, 0, -wx), ∂W/∂n = (0, 1, -wy)
-    grad[:, 0] = -W
-    grad[:, 1] = U
-    grad[:, 2] = -U * positions[:, 1] + W * positions[:, 0]
-    return grad / r2[:, None]
+    return fit_icr_rmse(positions, angles, n0, iterations, tol)[0]
 
 
 def fit_icr_rmse(
@@ -1175,14 +1093,9 @@ def fit_icr_rmse(
     iterations: int = 20,
     tol: float = 1e-12,
 ) -> tuple[np.ndarray, float]:
-    """A fast ``fit_icr`` and the steering RMSE at the fitted ICR (docs/theory.md §9).
+    """``fit_icr`` and the steering RMSE at the fitted ICR (docs/theory.md §9).
 
-    The same Levenberg-Marquardt iteration, several times cheaper: the residuals and
-    tangent-plane derivatives come from ``Z_i = W_i - i U_i`` (see ``_fit``), the 2×2
-    steps are solved in closed form and ``np.cross`` is written out. The two agree
-    to rounding (about 1e-12 rad once converged), not bit for bit, so this is for
-    outputs, not for the EKF's initialization inside the control loop. The RMSE
-    comes from the fit's own last residuals.
+    The RMSE comes from the fit's own last residuals.
 
     Returns
     -------
@@ -1193,8 +1106,8 @@ def fit_icr_rmse(
     """
     angles = np.asarray(angles, dtype=float)
     n = initial_icr(positions, angles) if n0 is None else n0
-    (nx, ny, nz), cost = _fit(positions, angles, n, iterations, tol)
-    return canonical_n(np.array([nx, ny, nz])), math.sqrt(cost / angles.shape[0])
+    n, cost = _fit(positions, angles, n, iterations, tol)
+    return canonical_n(n), math.sqrt(cost / angles.shape[0])
 
 
 def steering_rmse(positions: np.ndarray, angles: np.ndarray, n: np.ndarray) -> float:

@@ -42,8 +42,7 @@ def true_fit(
     rmse : float
         rad.
     """
-    # The fast fit: it agrees with fit_icr to ~1e-12 rad, which no metric
-    # resolves, and nothing here feeds back into the control loop.
+    # Eight warm-started iterations: the true angles change little in one period.
     if active.all():
         return kin.fit_icr_rmse(positions, angle, n0, iterations=8)
     return kin.fit_icr_rmse(positions[active], angle[active], n0, iterations=8)
