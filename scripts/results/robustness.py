@@ -93,8 +93,8 @@ def _random_plant(rng: np.random.Generator, wheels: int) -> tuple[str, dict]:
 
 def _one(case: tuple) -> dict:
     """Simulate one (rover, plant, controller, sequence) case; a picklable job."""
-    from icrsync_cli.core.registry import make_controller
     from icrsync_cli.core.model import Plant
+    from icrsync_cli.core.registry import make_controller
     from icrsync_cli.core.simulation import simulate
     from icrsync_cli.inputs.config import load_sequence
 
