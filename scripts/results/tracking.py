@@ -116,11 +116,33 @@ def _cells():
                 yield scale, name, controller
 
 
-def _paired(est: list[dict], plain: list[dict]) -> str:
-    """Mean and 95% interval of the per-seed difference EKF minus ``--no-estimator``."""
+def _diffs(est: list[dict], plain: list[dict]) -> list[float]:
+    """Per-seed RMSE mean, EKF minus ``--no-estimator``, degrees."""
     by_run = {r["run"]: float(r["rmse_mean_deg"]) for r in plain if r.get("rmse_mean_deg")}
-    diff = [float(r["rmse_mean_deg"]) - by_run[r["run"]] for r in est if r["run"] in by_run]
-    return _ci(diff) if diff else "–"
+    return [float(r["rmse_mean_deg"]) - by_run[r["run"]] for r in est if r["run"] in by_run]
+
+
+def _paired(diff: list[float]) -> str:
+    """Mean and 95% interval of the per-seed differences."""
+    if not diff:
+        return "–"
+    # Scientific: with the rate-tracking fix the two differ by 1e-7° in some cells,
+    # which a fixed five decimals would print as a signless zero.
+    mean, half = mean_ci95(diff)
+    return f"{mean:+.1e}° ± {half:.1e}°"
+
+
+def _verdict(higher: list[str], cells: int) -> str:
+    """The issue's third test: the EKF's mean RMSE no higher than ``--no-estimator``."""
+    if not higher:
+        return (
+            f"In all {cells} measured cells the EKF's mean RMSE is no higher than "
+            "`--no-estimator`'s.\n"
+        )
+    return (
+        f"In {cells - len(higher)} of {cells} measured cells the EKF's mean RMSE is no higher "
+        "than `--no-estimator`'s; higher in " + "; ".join(higher) + ".\n"
+    )
 
 
 @section("tracking_sweeps")
@@ -128,7 +150,7 @@ def sweeps(ctx) -> str:
     # With ICRSYNC_SWEEPS_CACHED set, only the sweeps already in SWEEP_DIR are used;
     # a cell without one is listed as not run.
     cached = bool(os.environ.get("ICRSYNC_SWEEPS_CACHED"))
-    rows = []
+    rows, higher, paired = [], [], 0
     for scale, name, controller in _cells():
         if cached and not available(name, controller, scale, True):
             rows.append([f"{scale}×", name, controller, "0", "not run", *["–"] * 5])
@@ -141,7 +163,15 @@ def sweeps(ctx) -> str:
         if not cached or available(name, controller, scale, False):
             plain_rows = _sweep_rows(name, controller, scale, False)
             plain = _ci(_values(plain_rows, "rmse_mean_deg"))
-            diff = _paired(est, plain_rows)
+            d = _diffs(est, plain_rows)
+            diff, paired = _paired(d), paired + 1
+            if d and mean_ci95(d)[0] > 0:
+                zero = (
+                    "its interval contains 0"
+                    if mean_ci95(d)[1] >= mean_ci95(d)[0]
+                    else "0 is outside its interval"
+                )
+                higher.append(f"{scale}× {name} `{controller}` (by {_paired(d)}; {zero})")
         rows.append(
             [
                 f"{scale}×",
@@ -173,5 +203,8 @@ def sweeps(ctx) -> str:
         f"`icrsync sweep SEQUENCE --runs {SWEEP_RUNS}` (seed 0) per controller, with and "
         f"without `--no-estimator`; noise 1× is {NOISE.angle_noise} rad / "
         f"{NOISE.rate_noise} rad/s (1 σ). RMSE of the *true* angles, degrees; the "
-        "difference column pairs the runs of the same seed.\n\n" + md_table(head, rows)
+        "difference column pairs the runs of the same seed.\n\n"
+        + md_table(head, rows)
+        + "\n"
+        + _verdict(higher, paired)
     )
