@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -695,6 +696,26 @@ def examples(ctx, copy_to):
         click.echo(str(p))
 
 
+@contextlib.contextmanager
+def _log_warnings():
+    """Report a truncated log as one ``icrsync: warning:`` line, not Python's warning text.
+
+    The line is printed when the block ends, also when it ends in an error.
+    """
+    import warnings
+
+    from .logs.logio import LogTruncatedWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogTruncatedWarning)
+        try:
+            yield
+        finally:
+            for w in caught:
+                if issubclass(w.category, LogTruncatedWarning):
+                    click.echo(f"icrsync: warning: {w.message}", err=True)
+
+
 @main.command()
 @click.argument(
     "logs", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
@@ -714,23 +735,17 @@ def plot(ctx, logs, out_dir, fmt):
 
     Several logs are stacked the paper's way (first on top) or overlaid.
     """
-    import warnings
-
     from .files import OutputError
-    from .logs.logio import LogError, LogTruncatedWarning
+    from .logs.logio import LogError
     from .report.plotting import FIGURES, PlotError, plot_logs
 
     out_dir = out_dir or logs[0].with_name(logs[0].stem + "_figures")
     _check_outputs([("a figure", out_dir / f"{stem}.{fmt}") for stem in FIGURES], inputs=logs)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", LogTruncatedWarning)
+    with _log_warnings():
         try:
             written = plot_logs(list(logs), out_dir, fmt=fmt)
         except (LogError, PlotError, OutputError) as err:
             _fail(str(err))
-    for w in caught:
-        if issubclass(w.category, LogTruncatedWarning):
-            click.echo(f"icrsync: warning: {w.message}", err=True)
     for p in written:
         click.echo(str(p))
 
@@ -876,7 +891,8 @@ def rerun(ctx, log, out, max_log_bytes):
     from .logs.logio import LogError, read_log
 
     try:
-        data = read_log(log, topics=())  # the metadata and attachments are all it needs
+        with _log_warnings():
+            data = read_log(log, topics=())  # the metadata and attachments are all it needs
     except LogError as err:
         _fail(str(err))
     except OSError as err:

@@ -408,3 +408,27 @@ def test_a_record_that_claims_a_huge_length_is_one_line(tmp_path, good):
     log.write_bytes(bytes(raw))
     with pytest.raises(LogError, match="larger than the bound"):
         read_log(log)
+
+
+@pytest.mark.parametrize("command", ["rerun", "plot"])
+def test_a_truncated_log_is_one_warning_line_not_python_warning_text(tmp_path, good, command):
+    """A cut log is read as far as it goes; the user sees icrsync's line, not a
+    ``file.py:NNN: LogTruncatedWarning`` with a source line."""
+    cut = tmp_path / "cut.mcap"
+    data = good.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    if command == "rerun":
+        args = [str(cut), "--out", str(tmp_path / "r.mcap")]
+    else:
+        args = [str(cut), "--out-dir", str(tmp_path / "fig")]
+    proc = subprocess.run(
+        [sys.executable, "-m", "icrsync_cli", command, *args],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=tmp_path,
+    )
+    assert proc.returncode in (0, 1), proc.stderr  # rerun: 1 = "not identical"
+    lines = proc.stderr.splitlines()
+    assert any(ln.startswith("icrsync: warning:") and "truncated" in ln for ln in lines), lines
+    assert "Warning:" not in proc.stderr and ".py:" not in proc.stderr, proc.stderr
