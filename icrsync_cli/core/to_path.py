@@ -146,6 +146,52 @@ def angle_derivatives(
     q = np.asarray(q, float).reshape(-1, 2)
     v = np.asarray(dq, float).reshape(-1, 2)
     a = np.asarray(ddq, float).reshape(-1, 2)
+    U, W, Ud, Wd, nz, grad = _axis_motion(positions, q, v, chart)
+    if grad is None:  # cartesian: U, W are affine in q
+        Ua = a[:, 0:1]
+        Wa = a[:, 1:2]
+        vHU = vHW = 0.0
+    else:
+        dU0, dU1, dW0, dW1, st, ct, sp, cp = grad
+        v0, v1 = v[:, 0:1], v[:, 1:2]
+        Ua = dU0 * a[:, 0:1] + dU1 * a[:, 1:2]
+        Wa = dW0 * a[:, 0:1] + dW1 * a[:, 1:2]
+        vHU = -U * v0 * v0 - 2.0 * st * cp * v0 * v1 - ct * sp * v1 * v1
+        vHW = -W * v0 * v0 + 2.0 * ct * cp * v0 * v1 - st * sp * v1 * v1
+    r2 = U * U + W * W
+    cross = U * Wd - W * Ud
+    s = kin.angles_from_UW(U, W)
+    with np.errstate(divide="ignore", invalid="ignore"):  # NaN on a wheel itself
+        s_prime = cross / r2
+        s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
+            r2 * r2
+        )
+    return s, s_prime, s_second, U, W, nz
+
+
+def angle_rates(positions: np.ndarray, q: np.ndarray, dq: np.ndarray, chart: str) -> np.ndarray:
+    """``s' = J v`` alone along a chart curve (:func:`angle_derivatives`' second output).
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+    q, dq : (M, 2) ndarray
+    chart : str
+
+    Returns
+    -------
+    (M, N) ndarray
+        rad per unit of the curve parameter.
+    """
+    q = np.asarray(q, float).reshape(-1, 2)
+    U, W, Ud, Wd, _, _ = _axis_motion(positions, q, np.asarray(dq, float).reshape(-1, 2), chart)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (U * Wd - W * Ud) / (U * U + W * W)
+
+
+def _axis_motion(positions: np.ndarray, q: np.ndarray, v: np.ndarray, chart: str):
+    """``U, W`` (M, N) of docs/theory.md §1 along a curve, their rates along ``v``, ``n_z``
+    (M,), and for the unisphere the partials and trigonometry the second order needs."""
     wx = positions[None, :, 0]
     wy = positions[None, :, 1]
     if chart == kin.CARTESIAN:
@@ -153,11 +199,8 @@ def angle_derivatives(
         W = q[:, 1:2] - wy
         Ud = np.broadcast_to(v[:, 0:1], U.shape)
         Wd = np.broadcast_to(v[:, 1:2], W.shape)
-        Ua = a[:, 0:1]
-        Wa = a[:, 1:2]
-        vHU = vHW = 0.0
-        nz = np.ones(q.shape[0])
-    elif chart == kin.UNISPHERE:
+        return U, W, Ud, Wd, np.ones(q.shape[0]), None
+    if chart == kin.UNISPHERE:
         phi, theta = q[:, 0:1], q[:, 1:2]
         sp, cp = np.sin(phi), np.cos(phi)
         st, ct = np.sin(theta), np.cos(theta)
@@ -168,22 +211,8 @@ def angle_derivatives(
         v0, v1 = v[:, 0:1], v[:, 1:2]
         Ud = dU0 * v0 + dU1 * v1
         Wd = dW0 * v0 + dW1 * v1
-        Ua = dU0 * a[:, 0:1] + dU1 * a[:, 1:2]
-        Wa = dW0 * a[:, 0:1] + dW1 * a[:, 1:2]
-        vHU = -U * v0 * v0 - 2.0 * st * cp * v0 * v1 - ct * sp * v1 * v1
-        vHW = -W * v0 * v0 + 2.0 * ct * cp * v0 * v1 - st * sp * v1 * v1
-        nz = cp[:, 0]
-    else:
-        raise ValueError(f"unknown chart {chart!r}")
-    r2 = U * U + W * W
-    cross = U * Wd - W * Ud
-    s = kin.angles_from_UW(U, W)
-    with np.errstate(divide="ignore", invalid="ignore"):  # NaN on a wheel itself
-        s_prime = cross / r2
-        s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
-            r2 * r2
-        )
-    return s, s_prime, s_second, U, W, nz
+        return U, W, Ud, Wd, cp[:, 0], (dU0, dU1, dW0, dW1, st, ct, sp, cp)
+    raise ValueError(f"unknown chart {chart!r}")
 
 
 def sample_path(positions: np.ndarray, path: BezierPath, lam: np.ndarray, chart: str):

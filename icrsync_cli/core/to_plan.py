@@ -5,6 +5,23 @@ times the straight chart path, the optimised Bézier and, from a moving start, "
 then go" (:mod:`.to_search`), refuses every candidate that breaks a limit sampled at
 the controller period, and keeps the fastest (docs/theory.md §11).
 
+The candidates of :func:`plan_transition`, each timed on ``options.grid`` segments:
+
+* ``straight``: the straight chart path. From a moving start its start speed is
+  ``q̇0`` projected on the chord; the velocity across the chord is dropped, and
+  the candidate is refused when that jump in wheel rates exceeds the
+  acceleration reserve ``accel_margin A_max period``.
+* ``bezier``: the optimised cubic Bézier (:func:`optimise_path`), tangent to
+  ``q̇0`` from a moving start.
+* ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
+  then the best rest-to-rest plan from there. This always exists and is the
+  fallback when the target lies behind the current motion.
+
+A candidate is refused when its path fails :func:`path_problem`, its timing law
+cannot start from the current speed, or its angles sampled at ``period`` break
+``Omega_max T`` or ``A_max T²`` (:func:`sampled_violation`). The fastest of the
+rest wins.
+
 Pure numpy. No I/O.
 """
 
@@ -196,22 +213,7 @@ def plan_transition(
 ) -> Plan:
     """The fastest feasible transition from ``(q0, q̇0)`` to rest at ``q1``.
 
-    Candidates, each timed on ``options.grid`` segments:
-
-    * ``straight``: the straight chart path. From a moving start its start speed is
-      ``q̇0`` projected on the chord; the velocity across the chord is dropped, and
-      the candidate is refused when that jump in wheel rates exceeds the
-      acceleration reserve ``accel_margin A_max period``.
-    * ``bezier``: the optimised cubic Bézier (:func:`optimise_path`), tangent to
-      ``q̇0`` from a moving start.
-    * ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
-      then the best rest-to-rest plan from there. This always exists and is the
-      fallback when the target lies behind the current motion.
-
-    A candidate is refused when its path fails :func:`path_problem`, its timing law
-    cannot start from the current speed, or its angles sampled at ``period`` break
-    ``Omega_max T`` or ``A_max T²`` (:func:`sampled_violation`). The fastest of the
-    rest wins.
+    The candidates and how they are refused: the module docstring.
 
     Parameters
     ----------
@@ -252,97 +254,137 @@ def plan_transition(
         qdot0 = np.zeros(2)
         rate0 = np.zeros_like(rate0)
     jump_tol = options.accel_margin * limits.max_accel * period
-    times: dict = {}
-    problems: dict = {}
-    candidates: list[tuple[Plan, float]] = []
-    evaluations = 0
-
-    def add(kind: str, legs: tuple[Leg, ...], jump: float, problem: str | None) -> None:
-        ratio = math.inf
-        plan = Plan(chart, legs, kind, q1)
-        if legs and math.isfinite(plan.total_time):
-            ratio = sampled_violation(sampled_angles(positions, plan, period), limits, period)
-        if problem is None and jump > jump_tol:
-            problem = f"the path drops the start velocity (rate jump {jump:.3g} rad/s)"
-        if problem is None and ratio > 1.0 + 1e-9:
-            problem = f"sampled at {period:g} s the plan exceeds a limit ({ratio:.3f} of it)"
-        if problem is None and not legs:
-            problem = "no path"
-        times[kind] = plan.total_time if problem is None else math.inf
-        if problem is not None:
-            problems[kind] = problem
-        candidates.append((Plan(chart, legs, kind, q1, problem is None, problem, jump), ratio))
-
-    def single(kind: str, path: BezierPath, lamdot0: float, jump: float) -> None:
-        profile, problem, _ = evaluate_path(
-            positions, limits, chart, path, lamdot0, options.grid, options, jump_tol, reference
-        )
-        if profile is not None and profile.start_clamped:
-            start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
-            jump = max(jump, float(np.max(np.abs(rate0 - start_rate))))
-        legs = (Leg(path, profile),) if profile is not None else ()
-        add(kind, legs, jump, problem)
-
+    found = _Candidates(positions, limits, chart, q1, period, jump_tol, options, reference)
     d = q1 - q0
     D2 = float(d @ d)
     if D2 > 1e-18:
         lamdot0 = max(0.0, float(qdot0 @ d) / D2)
         jump = float(np.max(np.abs(rate0 - J0 @ d * lamdot0)))
-        single("straight", straight_path(q0, q1), lamdot0, jump)
-    if options.optimise or not candidates:
+        found.single("straight", straight_path(q0, q1), lamdot0, jump, J0, rate0)
+    if options.optimise or not found.items:
         bez, lamdot0, _, used = optimise_path(
             positions, limits, chart, q0, qdot0, q1, options, jump_tol, reference
         )
-        evaluations += used
-        single("bezier", bez, lamdot0, 0.0)
+        found.evaluations += used
+        found.single("bezier", bez, lamdot0, 0.0, J0, rate0)
     if moving:
-        brake, used = brake_leg(positions, limits, chart, q0, qdot0, options, jump_tol, reference)
-        evaluations += used
-        if brake is not None:
-            rest = plan_transition(
-                positions,
-                limits,
-                chart,
-                brake.path.end,
-                np.zeros(2),
-                q1,
-                options,
-                period,
-                _end_angles(positions, brake.path, chart, reference),
-            )
-            evaluations += rest.evaluations
-            add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
-        else:
-            problems["brake"] = "no braking leg along the current velocity is feasible"
+        found.brake_then_go(q0, qdot0)
+    return found.best(q0)
 
-    good = [(p, r) for p, r in candidates if p.feasible]
-    if good:
-        best, ratio = min(good, key=lambda c: c[0].total_time)
-    else:
-        timed = [(p, r) for p, r in candidates if p.legs and math.isfinite(p.total_time)]
-        if not timed:
-            return Plan(
-                chart,
-                (),
-                "hold",
-                q0,
-                False,
-                "; ".join(problems.values()) or None,
-                times=times,
-                problems=problems,
-                evaluations=evaluations,
+
+class _Candidates:
+    """The candidate plans of one :func:`plan_transition`, each checked as it is added.
+
+    ``items`` holds ``(plan, sampled ratio)`` pairs; ``times`` and ``problems`` are the
+    ``Plan`` fields of the same names.
+    """
+
+    def __init__(self, positions, limits, chart, q1, period, jump_tol, options, reference):
+        self.positions, self.limits, self.chart, self.q1 = positions, limits, chart, q1
+        self.period, self.jump_tol = period, jump_tol
+        self.options, self.reference = options, reference
+        self.times: dict = {}
+        self.problems: dict = {}
+        self.items: list[tuple[Plan, float]] = []
+        self.evaluations = 0
+
+    def add(self, kind: str, legs: tuple[Leg, ...], jump: float, problem: str | None) -> None:
+        """Check a candidate sampled at the period, and keep it with its verdict."""
+        ratio = math.inf
+        period = self.period
+        plan = Plan(self.chart, legs, kind, self.q1)
+        if legs and math.isfinite(plan.total_time):
+            angles = sampled_angles(self.positions, plan, period)
+            ratio = sampled_violation(angles, self.limits, period)
+        if problem is None and jump > self.jump_tol:
+            problem = f"the path drops the start velocity (rate jump {jump:.3g} rad/s)"
+        if problem is None and ratio > 1.0 + 1e-9:
+            problem = f"sampled at {period:g} s the plan exceeds a limit ({ratio:.3f} of it)"
+        if problem is None and not legs:
+            problem = "no path"
+        self.times[kind] = plan.total_time if problem is None else math.inf
+        if problem is not None:
+            self.problems[kind] = problem
+        self.items.append(
+            (Plan(self.chart, legs, kind, self.q1, problem is None, problem, jump), ratio)
+        )
+
+    def single(self, kind, path: BezierPath, lamdot0: float, jump: float, J0, rate0) -> None:
+        """Time one path on the fine grid and add it (``J0``, ``rate0``: the start's)."""
+        profile, problem, _ = evaluate_path(
+            self.positions,
+            self.limits,
+            self.chart,
+            path,
+            lamdot0,
+            self.options.grid,
+            self.options,
+            self.jump_tol,
+            self.reference,
+        )
+        if profile is not None and profile.start_clamped:
+            start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
+            jump = max(jump, float(np.max(np.abs(rate0 - start_rate))))
+        legs = (Leg(path, profile),) if profile is not None else ()
+        self.add(kind, legs, jump, problem)
+
+    def brake_then_go(self, q0: np.ndarray, qdot0: np.ndarray) -> None:
+        """Add ``brake+...``: :func:`brake_leg` to rest, then the best plan from there."""
+        positions, limits, chart = self.positions, self.limits, self.chart
+        brake, used = brake_leg(
+            positions, limits, chart, q0, qdot0, self.options, self.jump_tol, self.reference
+        )
+        self.evaluations += used
+        if brake is None:
+            self.problems["brake"] = "no braking leg along the current velocity is feasible"
+            return
+        rest = plan_transition(
+            positions,
+            limits,
+            chart,
+            brake.path.end,
+            np.zeros(2),
+            self.q1,
+            self.options,
+            self.period,
+            _end_angles(positions, brake.path, chart, self.reference),
+        )
+        self.evaluations += rest.evaluations
+        self.add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
+
+    def best(self, q0: np.ndarray) -> Plan:
+        """The fastest feasible candidate, else the least bad timed one, else a hold."""
+        good = [(p, r) for p, r in self.items if p.feasible]
+        if good:
+            best, ratio = min(good, key=lambda c: c[0].total_time)
+        else:
+            timed = [(p, r) for p, r in self.items if p.legs and math.isfinite(p.total_time)]
+            if not timed:
+                return Plan(
+                    self.chart,
+                    (),
+                    "hold",
+                    q0,
+                    False,
+                    "; ".join(self.problems.values()) or None,
+                    times=self.times,
+                    problems=self.problems,
+                    evaluations=self.evaluations,
+                )
+            jump_tol = self.jump_tol
+            best, ratio = min(
+                timed, key=lambda c: (c[0].rate_jump > jump_tol, c[1], c[0].total_time)
             )
-        best, ratio = min(timed, key=lambda c: (c[0].rate_jump > jump_tol, c[1], c[0].total_time))
-    return Plan(
-        chart,
-        best.legs,
-        best.kind,
-        q1,
-        best.feasible,
-        best.problem,
-        best.rate_jump,
-        times,
-        problems,
-        evaluations,
-        ratio,
-    )
+        return Plan(
+            self.chart,
+            best.legs,
+            best.kind,
+            self.q1,
+            best.feasible,
+            best.problem,
+            best.rate_jump,
+            self.times,
+            self.problems,
+            self.evaluations,
+            ratio,
+        )

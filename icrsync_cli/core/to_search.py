@@ -49,8 +49,6 @@ def optimise_path(
         Its coarse-grid TOPP time, s (``inf`` if nothing feasible was found).
     evaluations : int
     """
-    from scipy.optimize import minimize
-
     speed = float(np.hypot(*qdot0))
     moving = speed > 1e-12
     penalty = 1e6
@@ -78,40 +76,50 @@ def optimise_path(
         return profile.total_time
 
     if moving:
-        # The first control leg sets λ̇(0): too short and the timing law cannot
-        # follow the start speed. Seed it from the chart distance of a linear stop
-        # (and from the chord), keep the best seed.
-        _, acc = limits_for_plan(limits, options)
-        rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
-        D, _ = chord_frame(q0, q1, qdot0)
-        r_stop = math.log(max(3.0 * 0.5 * speed * rate / acc / D, 1e-6))
-        seeds = [0.0] + [r_stop + math.log(f) for f in (1.0, 1.5, 2.25, 0.7, 3.4, 5.0)]
-        scored = []
-        for r in seeds:
-            z = np.array([r, 0.0, 0.0])
-            scored.append((cost(z), r))
+        seeds = _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options)
+        scored = [(cost(np.array([r, 0.0, 0.0])), r) for r in seeds]
         z0 = np.array([min(scored)[1], 0.0, 0.0])
     else:
         z0 = np.zeros(4)
         cost(z0)
-    budget = options.max_evaluations - count[0]
-    if budget > z0.size + 1:
-        simplex = np.vstack([z0, z0 + 0.15 * np.eye(z0.size)])
-        minimize(
-            cost,
-            z0,
-            method="Nelder-Mead",
-            options={
-                "maxfev": budget,
-                "initial_simplex": simplex,
-                "xatol": 1e-3,
-                "fatol": 1e-3,
-            },
-        )
+    _nelder_mead(cost, z0, options.max_evaluations - count[0])
     path, lamdot0, t = best
     if path is None:
         path, lamdot0 = bezier_from_params(z0, q0, q1, qdot0, moving)
     return path, lamdot0, t, count[0]
+
+
+def _nelder_mead(cost, z0: np.ndarray, budget: int) -> None:
+    """Nelder–Mead (scipy, imported here) from ``z0``, at most ``budget`` evaluations.
+
+    The initial simplex steps 0.15 along each parameter; ``cost`` records the best.
+    """
+    if budget <= z0.size + 1:
+        return
+    from scipy.optimize import minimize
+
+    simplex = np.vstack([z0, z0 + 0.15 * np.eye(z0.size)])
+    minimize(
+        cost,
+        z0,
+        method="Nelder-Mead",
+        options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3},
+    )
+
+
+def _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options) -> list[float]:
+    """Seeds of the moving start's ``r`` (``to_path.bezier_from_params``), best first tried.
+
+    The first control leg sets λ̇(0): too short and the timing law cannot follow the
+    start speed. The seeds come from the chart distance of a linear stop (and from the
+    chord); :func:`optimise_path` keeps the best.
+    """
+    _, acc = limits_for_plan(limits, options)
+    speed = float(np.hypot(*qdot0))
+    rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
+    D, _ = chord_frame(q0, q1, qdot0)
+    r_stop = math.log(max(3.0 * 0.5 * speed * rate / acc / D, 1e-6))
+    return [0.0] + [r_stop + math.log(f) for f in (1.0, 1.5, 2.25, 0.7, 3.4, 5.0)]
 
 
 def brake_leg(

@@ -9,6 +9,22 @@ pass over a grid (TOPP-RA), with ``u`` constant on each segment so that
 (:func:`time_optimal_profile`). :func:`evaluate_path` checks a path
 (:func:`.to_path.path_problem`) and times it on a grid spaced in wheel motion.
 
+Every wheel gives two rows per stage ``k`` (the acceleration limit at both ends of
+segment ``k``, first-order interpolation); each of these 2N rows
+``|alpha x + beta u| <= a_max`` reads
+``u ∈ [m x - a_max/|beta|, m x + a_max/|beta|]`` with ``m = -alpha/beta``; a row
+with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
+
+1. The largest admissible ``x`` at each stage (velocity and acceleration limit
+   curves; the rows admit a common ``u`` iff for every pair ``i, j``
+   ``(m_i - m_j) x <= a_max (1/|beta_i| + 1/|beta_j|)``).
+2. Backward pass from ``x_K = lamdot_end²``: the controllable set
+   ``K_k = {x : ∃u admissible, x + 2Δu ∈ K_{k+1}}``, an interval since every
+   constraint is linear in ``x``.
+3. Forward pass from ``x_0 = lamdot_start²``: the largest admissible ``u`` that
+   keeps ``x_{k+1}`` in ``K_{k+1}``. This is the classic maximum-acceleration
+   forward / maximum-deceleration backward integration, taking the minimum.
+
 Pure numpy. No I/O.
 """
 
@@ -21,7 +37,7 @@ import numpy as np
 
 from .model import SteeringLimits
 from .to_options import TOOptions, limits_for_plan
-from .to_path import BezierPath, PathSamples, angle_derivatives, path_problem, sample_path
+from .to_path import BezierPath, PathSamples, angle_rates, path_problem, sample_path
 
 #: |s_i'| below this (rad per unit λ) is treated as zero in the timing law: the wheel's
 #: acceleration is then ``s_i'' λ̇²`` whatever ``λ̈`` is.
@@ -160,14 +176,119 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
     sgn = np.where(beta < 0.0, -1.0, 1.0)
     m = -alpha / (sgn * bf)
     half = a_max / bf
-    dm = m[:, :, None] - m[:, None, :]
-    width = half[:, :, None] + half[:, None, :]
+    # Each unordered pair once: (m_i - m_j) x <= h_i + h_j binds for the larger m (a
+    # (S, R, R) array of both orders costs three times more).
+    i, j = np.triu_indices(m.shape[1], 1)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        pair = np.where(dm > 0.0, width / dm, np.inf)
-    x_cap = pair.reshape(m.shape[0], -1).min(axis=1)
+        pair = (half[:, i] + half[:, j]) / np.abs(m[:, i] - m[:, j])
+    x_cap = np.min(pair, axis=1, initial=np.inf)
     with np.errstate(divide="ignore", over="ignore"):
         lone = np.where(zero & (np.abs(alpha) > 0.0), a_max / np.abs(alpha), np.inf)
     return m, half, np.minimum(x_cap, lone.min(axis=1))
+
+
+def _limit_curves(sp: np.ndarray, ss: np.ndarray, two_d: np.ndarray, omega_max, a_max):
+    """Step 1 of :func:`time_optimal_profile`: the stage rows and the largest ``x``.
+
+    Segment k holds u constant, and the acceleration limit is imposed at both of its
+    ends (first-order interpolation, as in TOPP-RA): at λ_{k+1} it reads
+    ``|s'' (x_k + 2Δu) + s' u| <= A``, which is again linear in ``(x_k, u)``. So stage k
+    has 2N rows ``|alpha x + beta u| <= A``.
+
+    Returns
+    -------
+    m, half : (K, 2N) ndarray
+        The rows as ``u ∈ [m x - half, m x + half]``.
+    x_max : (K+1,) ndarray
+        Velocity and acceleration limit curves, 1/s².
+    """
+    alpha = np.concatenate([ss[:-1], ss[1:]], axis=1)  # (K, 2N)
+    beta = np.concatenate([sp[:-1], sp[1:] + two_d[:, None] * ss[1:]], axis=1)
+    m, half, x_acc = _acceleration_rows(alpha, beta, a_max)
+    _, _, x_acc_end = _acceleration_rows(ss[-1:], sp[-1:], a_max)
+    peak = np.abs(sp).max(axis=1)
+    with np.errstate(divide="ignore"):
+        x_max = np.where(peak > 0.0, (omega_max / np.maximum(peak, 1e-300)) ** 2, np.inf)
+    return m, half, np.minimum(x_max, np.concatenate([x_acc, x_acc_end]))
+
+
+def _controllable_sets(m, half, two_d, x_max, x_end: float):
+    """Step 2: the backward pass from ``x_K = x_end``; ``x_lo, x_hi`` (K+1,) and feasible.
+
+    Row i gives ``x_{k+1} = c x + 2Δ(u - m x)`` with ``c = 1 + 2Δ m``, so it bounds
+    ``x_k`` by ``(x_lo[k+1] - w) / c`` and ``(x_hi[k+1] + w) / c``, ``w = 2Δ half``
+    (swapped for ``c < 0``).
+    """
+    K = two_d.size
+    c = 1.0 + two_d[:, None] * m  # (K, 2N)
+    c = np.where(np.abs(c) < 1e-15, 1e-15, c)
+    ic = 1.0 / c
+    w = two_d[:, None] * half
+    x_lo = np.zeros(K + 1)
+    x_hi = np.zeros(K + 1)
+    feasible = True
+    x_lo[K] = x_hi[K] = x_end
+    lo, hi = x_end, x_end
+    # Plain Python floats: N is small, and per-element numpy calls would dominate.
+    w_rows, ic_rows, xm = w.tolist(), ic.tolist(), x_max.tolist()
+    for k in range(K - 1, -1, -1):
+        new_lo, new_hi = 0.0, xm[k]
+        for wi, ci in zip(w_rows[k], ic_rows[k], strict=True):
+            a = (lo - wi) * ci
+            b = (hi + wi) * ci
+            if ci < 0.0:
+                a, b = b, a
+            if a > new_lo:
+                new_lo = a
+            if b < new_hi:
+                new_hi = b
+        if new_lo > new_hi:
+            if new_lo > new_hi + _SET_TOL * max(1.0, abs(new_hi)) + 1e-300:
+                feasible = False
+            new_lo = new_hi = max(0.0, min(new_lo, new_hi))
+        lo, hi = new_lo, new_hi
+        x_lo[k], x_hi[k] = lo, hi
+    return x_lo, x_hi, feasible
+
+
+def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
+    """Step 3: the forward pass, the largest admissible ``u`` that stays controllable.
+
+    Returns ``x = λ̇²`` (K+1,) from ``x_start``, 1/s².
+    """
+    K = two_d.size
+    x = np.empty(K + 1)
+    x[0] = x_start
+    top_rows, cap_rows = m.tolist(), half.tolist()
+    lo_l, hi_l, two_l = x_lo.tolist(), x_hi.tolist(), two_d.tolist()
+    xk = float(x_start)
+    for k in range(K):
+        u = (hi_l[k + 1] - xk) / two_l[k]
+        for mi, hi_i in zip(top_rows[k], cap_rows[k], strict=True):
+            ui = mi * xk + hi_i
+            if ui < u:
+                u = ui
+        u = max(u, (lo_l[k + 1] - xk) / two_l[k])  # only binds when infeasible
+        xk = max(0.0, xk + two_l[k] * u)
+        x[k + 1] = xk
+    return x
+
+
+def _checked_inputs(s_prime, s_second, lam_grid, omega_max: float, a_max: float):
+    """:func:`time_optimal_profile`'s arrays as floats, (K+1, N); ValueError if malformed."""
+    lam = np.asarray(lam_grid, dtype=float)
+    sp = np.asarray(s_prime, dtype=float)
+    ss = np.asarray(s_second, dtype=float)
+    if sp.ndim == 1:
+        sp = sp[:, None]
+        ss = ss[:, None]
+    if lam.ndim != 1 or lam.size < 2 or sp.shape[0] != lam.size or ss.shape != sp.shape:
+        raise ValueError("s_prime, s_second must be (K+1, N) and lam_grid (K+1,), K >= 1")
+    if np.any(np.diff(lam) <= 0.0):
+        raise ValueError("lam_grid must increase strictly")
+    if omega_max <= 0.0 or a_max <= 0.0:
+        raise ValueError("omega_max and a_max must be positive")
+    return lam, sp, ss
 
 
 def time_optimal_profile(
@@ -192,19 +313,8 @@ def time_optimal_profile(
       limit at both ends of each segment (first-order interpolation; the second
       is again linear in ``(x_k, u_k)``, with ``beta = s_i' + 2Δλ s_i''``).
 
-    Each of these 2N rows ``|alpha x + beta u| <= a_max`` reads
-    ``u ∈ [m x - a_max/|beta|, m x + a_max/|beta|]`` with ``m = -alpha/beta``; a row
-    with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
-
-    1. The largest admissible ``x`` at each stage (velocity and acceleration limit
-       curves; the rows admit a common ``u`` iff for every pair ``i, j``
-       ``(m_i - m_j) x <= a_max (1/|beta_i| + 1/|beta_j|)``).
-    2. Backward pass from ``x_K = lamdot_end²``: the controllable set
-       ``K_k = {x : ∃u admissible, x + 2Δu ∈ K_{k+1}}``, an interval since every
-       constraint is linear in ``x``.
-    3. Forward pass from ``x_0 = lamdot_start²``: the largest admissible ``u`` that
-       keeps ``x_{k+1}`` in ``K_{k+1}``. This is the classic maximum-acceleration
-       forward / maximum-deceleration backward integration, taking the minimum.
+    The three steps (the module docstring) are :func:`_limit_curves`,
+    :func:`_controllable_sets` and :func:`_greedy_forward`.
 
     Vectorised over wheels; one short Python loop per pass.
 
@@ -231,88 +341,18 @@ def time_optimal_profile(
         ``feasible = False`` when some controllable set was empty; the profile then
         takes the least violating action and the caller should not trust it.
     """
-    lam = np.asarray(lam_grid, dtype=float)
-    sp = np.asarray(s_prime, dtype=float)
-    ss = np.asarray(s_second, dtype=float)
-    if sp.ndim == 1:
-        sp = sp[:, None]
-        ss = ss[:, None]
-    if lam.ndim != 1 or lam.size < 2 or sp.shape[0] != lam.size or ss.shape != sp.shape:
-        raise ValueError("s_prime, s_second must be (K+1, N) and lam_grid (K+1,), K >= 1")
-    delta = np.diff(lam)
-    if np.any(delta <= 0.0):
-        raise ValueError("lam_grid must increase strictly")
-    if omega_max <= 0.0 or a_max <= 0.0:
-        raise ValueError("omega_max and a_max must be positive")
-    K = lam.size - 1
-
-    two_d = 2.0 * delta  # (K,)
-
-    # 1. Velocity and acceleration limit curves. Segment k holds u constant, and the
-    # acceleration limit is imposed at both of its ends (first-order interpolation,
-    # as in TOPP-RA): at λ_{k+1} it reads |s'' (x_k + 2Δu) + s' u| <= A, which is
-    # again linear in (x_k, u). So stage k has 2N rows |alpha x + beta u| <= A.
-    alpha = np.concatenate([ss[:-1], ss[1:]], axis=1)  # (K, 2N)
-    beta = np.concatenate([sp[:-1], sp[1:] + two_d[:, None] * ss[1:]], axis=1)
-    m, half, x_acc = _acceleration_rows(alpha, beta, a_max)
-    _, _, x_acc_end = _acceleration_rows(ss[-1:], sp[-1:], a_max)
-    peak = np.abs(sp).max(axis=1)
-    with np.errstate(divide="ignore"):
-        x_max = np.where(peak > 0.0, (omega_max / np.maximum(peak, 1e-300)) ** 2, np.inf)
-    x_max = np.minimum(x_max, np.concatenate([x_acc, x_acc_end]))
-
-    # 2. Backward pass: controllable sets.
-    c = 1.0 + two_d[:, None] * m  # x_{k+1} = c x + 2Δ(u - m x), (K, 2N)
-    c = np.where(np.abs(c) < 1e-15, 1e-15, c)
-    ic = 1.0 / c
-    w = two_d[:, None] * half
-    x_lo = np.zeros(K + 1)
-    x_hi = np.zeros(K + 1)
-    feasible = True
+    lam, sp, ss = _checked_inputs(s_prime, s_second, lam_grid, omega_max, a_max)
+    two_d = 2.0 * np.diff(lam)  # (K,)
+    m, half, x_max = _limit_curves(sp, ss, two_d, omega_max, a_max)
     x_end = float(lamdot_end) ** 2
-    end_clamped = x_end > x_max[K] * (1.0 + 1e-9)
-    x_end = min(x_end, float(x_max[K]))
-    x_lo[K] = x_hi[K] = x_end
-    lo, hi = x_end, x_end
-    # Plain Python floats: N is small, and per-element numpy calls would dominate.
-    w_rows, ic_rows, xm = w.tolist(), ic.tolist(), x_max.tolist()
-    for k in range(K - 1, -1, -1):
-        new_lo, new_hi = 0.0, xm[k]
-        for wi, ci in zip(w_rows[k], ic_rows[k], strict=True):
-            a = (lo - wi) * ci
-            b = (hi + wi) * ci
-            if ci < 0.0:
-                a, b = b, a
-            if a > new_lo:
-                new_lo = a
-            if b < new_hi:
-                new_hi = b
-        if new_lo > new_hi:
-            if new_lo > new_hi + _SET_TOL * max(1.0, abs(new_hi)) + 1e-300:
-                feasible = False
-            new_lo = new_hi = max(0.0, min(new_lo, new_hi))
-        lo, hi = new_lo, new_hi
-        x_lo[k], x_hi[k] = lo, hi
-
-    # 3. Forward pass: greedy maximal acceleration.
-    x = np.empty(K + 1)
+    end_clamped = x_end > x_max[-1] * (1.0 + 1e-9)
+    x_end = min(x_end, float(x_max[-1]))
+    x_lo, x_hi, feasible = _controllable_sets(m, half, two_d, x_max, x_end)
     x0 = float(lamdot_start) ** 2
     tol0 = 1e-9 * max(x_hi[0], 1e-12)
     start_clamped = x0 > x_hi[0] + tol0 or x0 < x_lo[0] - tol0
-    x[0] = min(max(x0, x_lo[0]), x_hi[0])
-    top_rows, cap_rows = m.tolist(), half.tolist()
-    lo_l, hi_l, two_l = x_lo.tolist(), x_hi.tolist(), two_d.tolist()
-    xk = float(x[0])
-    for k in range(K):
-        u = (hi_l[k + 1] - xk) / two_l[k]
-        for mi, hi_i in zip(top_rows[k], cap_rows[k], strict=True):
-            ui = mi * xk + hi_i
-            if ui < u:
-                u = ui
-        u = max(u, (lo_l[k + 1] - xk) / two_l[k])  # only binds when infeasible
-        xk = max(0.0, xk + two_l[k] * u)
-        x[k + 1] = xk
-    x[K] = x_end
+    x = _greedy_forward(m, half, two_d, x_lo, x_hi, min(max(x0, x_lo[0]), x_hi[0]))
+    x[-1] = x_end
     lamdot = np.sqrt(x)
     lamddot = (x[1:] - x[:-1]) / two_d
     speed_sum = lamdot[:-1] + lamdot[1:]
@@ -320,8 +360,6 @@ def time_optimal_profile(
         dt = np.where(speed_sum > 0.0, two_d / np.maximum(speed_sum, 1e-300), np.inf)
     t = np.concatenate([[0.0], np.cumsum(dt)])
     total = float(t[-1])
-    if not math.isfinite(total):
-        feasible = False
     return Profile(
         lam=lam.copy(),
         lamdot=lamdot,
@@ -330,7 +368,7 @@ def time_optimal_profile(
         total_time=total,
         x_lo=x_lo,
         x_hi=x_hi,
-        feasible=feasible,
+        feasible=feasible and math.isfinite(total),
         start_clamped=bool(start_clamped),
         end_clamped=bool(end_clamped),
     )
@@ -381,20 +419,26 @@ def adapted_grid(
     (segments + 1,) ndarray
         Strictly increasing, from 0 to 1.
     """
+    return _grid_and_speed(positions, path, chart, segments, oversample)[0]
+
+
+def _grid_and_speed(
+    positions: np.ndarray, path: BezierPath, chart: str, segments: int, oversample: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`adapted_grid` and the parameter speed ``|q'(λ)|`` on its dense samples."""
     dense = np.linspace(0.0, 1.0, oversample * segments + 1)
-    _, s1, _, _, _, _ = angle_derivatives(
-        positions, path.point(dense), path.derivative(dense), path.second_derivative(dense), chart
-    )
-    rate = np.max(np.abs(s1), axis=1)
+    dq = path.derivative(dense)
+    speed = np.hypot(dq[:, 0], dq[:, 1])
+    rate = np.max(np.abs(angle_rates(positions, path.point(dense), dq, chart)), axis=1)
     if not np.all(np.isfinite(rate)) or float(np.mean(rate)) <= 0.0:
-        return np.linspace(0.0, 1.0, segments + 1)
+        return np.linspace(0.0, 1.0, segments + 1), speed
     rate = rate + 0.25 * float(np.mean(rate))
     length = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(dense))])
     grid = np.interp(np.linspace(0.0, length[-1], segments + 1), length, dense)
     grid[0], grid[-1] = 0.0, 1.0
     if np.any(np.diff(grid) <= 0.0):
-        return np.linspace(0.0, 1.0, segments + 1)
-    return grid
+        return np.linspace(0.0, 1.0, segments + 1), speed
+    return grid, speed
 
 
 def evaluate_path(
@@ -442,13 +486,13 @@ def evaluate_path(
     problem : str or None
     samples : PathSamples
     """
-    lam = adapted_grid(positions, path, chart, segments)
+    # The grid's dense samples are the cusp check's: 4 per segment.
+    lam, speed = _grid_and_speed(positions, path, chart, segments, 4)
     samples = sample_path(positions, path, lam, chart)
     problem = path_problem(
         samples, limits, chart, options.wheel_margin, options.pole_margin, reference
     )
     if problem is None:
-        speed = np.hypot(*path.derivative(np.linspace(0.0, 1.0, 4 * segments + 1)).T)
         if float(np.min(speed)) < options.min_speed_ratio * float(np.max(speed)):
             problem = "the path has a cusp (its parameter speed nearly vanishes)"
     if problem is not None:
