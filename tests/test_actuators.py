@@ -316,3 +316,67 @@ def test_command_infeasible():
     assert act.command_infeasible(np.array([0.1601]), np.array([0.16]), LIMITS, T)[0]
     # Too sharp although slow.
     assert act.command_infeasible(np.array([0.0061]), np.array([0.0]), LIMITS, T)[0]
+
+
+def test_every_function_works_row_by_row_on_a_run_axis():
+    """One implementation for one rover and for many: on (runs, N) arrays each
+    function gives, row by row, exactly what it gives each run's (N,) arrays."""
+    rng = np.random.default_rng(7)
+    runs, n = 5, 6
+    angle = rng.uniform(-1.6, 1.6, (runs, n))
+    profile = rng.uniform(-OM, OM, (runs, n))
+    command = rng.uniform(-2 * OM, 2 * OM, (runs, n))
+    command[0, 0], command[1, 1] = np.nan, np.inf
+    delta = rng.uniform(-0.05, 0.05, (runs, n))
+    plan0, plan1 = rng.uniform(-OM, OM, (2, runs, n))
+    mobility = rng.choice([0.0, 0.5, 1.0], (runs, n))
+    batch = act.step_actuators(state(angle, profile, profile), command, LIMITS, T, mobility)
+    calls = {
+        "ramp_profile": lambda r: act.ramp_profile(profile[r], command[r], AM, T),
+        "ramp_command": lambda r: act.ramp_command(delta[r], profile[r], LIMITS, T),
+        "tracking_command": lambda r: act.tracking_command(
+            delta[r], profile[r], plan0[r], plan1[r], LIMITS, T
+        ),
+        "command_infeasible": lambda r: act.command_infeasible(command[r], profile[r], LIMITS, T),
+        "step_actuators": lambda r: act.step_actuators(
+            state(angle[r], profile[r], profile[r]), command[r], LIMITS, T, mobility[r]
+        ),
+    }
+    whole = {
+        "ramp_profile": act.ramp_profile(profile, command, AM, T),
+        "ramp_command": act.ramp_command(delta, profile, LIMITS, T),
+        "tracking_command": act.tracking_command(delta, profile, plan0, plan1, LIMITS, T),
+        "command_infeasible": act.command_infeasible(command, profile, LIMITS, T),
+        "step_actuators": (batch.angle, batch.rate, batch.profile_rate),
+    }
+    for name, one in calls.items():
+        for r in range(runs):
+            got = one(r)
+            got = (got.angle, got.rate, got.profile_rate) if name == "step_actuators" else got
+            if isinstance(got, tuple):
+                for a, b in zip(got, whole[name], strict=True):
+                    np.testing.assert_array_equal(a, b[r], err_msg=name)
+            else:
+                np.testing.assert_array_equal(got, whole[name][r], err_msg=name)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    periods=st.integers(1, 40),
+)
+def test_drive_observer_predicts_what_a_healthy_drive_does(seed, periods):
+    """The observer's prediction is the drive's own ramp (paper §II-D): with exact
+    sensors and a healthy unit away from its stops it follows the drive exactly."""
+    from icrsync_cli.core.estimation import DriveObserver
+
+    rng = np.random.default_rng(seed)
+    n = 4
+    s = state(rng.uniform(-0.2, 0.2, n), 0.0)  # 40 periods at Ω_max stay off the stops
+    observer = DriveObserver(s.angle, LIMITS, T, R=0.0)
+    for _ in range(periods):
+        command = rng.uniform(-2 * OM, 2 * OM, n)
+        observer.predict(command)
+        s = act.step_actuators(s, command, LIMITS, T)
+        np.testing.assert_allclose(observer.angle, s.angle, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(observer.profile_rate, s.profile_rate, rtol=0, atol=1e-15)

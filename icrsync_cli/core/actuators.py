@@ -6,16 +6,12 @@ period. The steering angle stops at the mechanical range limits. Faults act on t
 mechanism, not on the profile generator: a blocked unit does not move, a slow unit
 moves at a fraction of its profile speed.
 
-Each function has two implementations of the same arithmetic: numpy for any shape,
-and a per-wheel loop on Python floats for the (N,) arrays of one rover, where numpy
-spends microseconds per tiny operation. Both do the same IEEE operations in the same
-order (``np.clip`` and ``np.minimum`` as comparisons, ``np.sign`` as ``±1``/0, ``x**2``
-as ``x*x``), so they agree to the last bit; ``_small`` picks the loop.
+Every function is elementwise numpy: the arrays' last axis is the wheels, and any
+leading axes (runs) broadcast.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,41 +19,11 @@ import numpy as np
 from .bounds import time_into_band
 from .model import SteeringLimits
 
-#: Largest (N,) array the per-wheel loops handle; larger ones go to numpy.
-SMALL = 64
 
-
-def _small(*arrays) -> bool:
-    """Whether all ``arrays`` are 1-D float arrays of the same length up to ``SMALL``."""
-    n = -1
-    for a in arrays:
-        if not isinstance(a, np.ndarray) or a.ndim != 1 or a.dtype != np.float64:
-            return False
-        if n < 0:
-            n = a.shape[0]
-        elif a.shape[0] != n:
-            return False
-    return 0 <= n <= SMALL
-
-
-def _sign(x: float) -> float:
-    """``np.sign`` of a float: ±1, 0.0 for ±0, NaN for NaN."""
-    if x > 0.0:
-        return 1.0
-    if x < 0.0:
-        return -1.0
-    return 0.0 if x == 0.0 else x
-
-
-def _ramp_scalar(r: float, target: float, accel: float, T: float) -> tuple[float, float]:
-    """``ramp_profile`` of one wheel on floats: end speed and distance."""
-    diff = target - r
-    t_ramp = abs(diff) / accel
-    if not t_ramp <= T and t_ramp == t_ramp:  # np.minimum: NaN stays NaN
-        t_ramp = T
-    signed = _sign(diff) * accel
-    end = r + signed * t_ramp
-    return end, r * t_ramp + 0.5 * signed * (t_ramp * t_ramp) + end * (T - t_ramp)
+def _clip(x, lo, hi):
+    """``np.clip(x, lo, hi)`` for ``lo <= hi`` (NaN stays NaN), without its wrapper's
+    microseconds: the functions here run every period on arrays of a few wheels."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 @dataclass(frozen=True)
@@ -103,22 +69,11 @@ def ramp_profile(
     distance : (N,) ndarray
         Angle covered, rad.
     """
-    if _small(rate, target):
-        accels = (
-            accel.tolist()
-            if isinstance(accel, np.ndarray) and accel.shape == rate.shape
-            else [float(accel)] * rate.shape[0]
-        )
-        pairs = [
-            _ramp_scalar(r, t, a, T)
-            for r, t, a in zip(rate.tolist(), target.tolist(), accels, strict=True)
-        ]
-        return np.array([e for e, _ in pairs]), np.array([d for _, d in pairs])
     diff = target - rate
     t_ramp = np.minimum(np.abs(diff) / accel, T)
     signed = np.sign(diff) * accel
     end_rate = rate + signed * t_ramp
-    distance = rate * t_ramp + 0.5 * signed * t_ramp**2 + end_rate * (T - t_ramp)
+    distance = rate * t_ramp + 0.5 * signed * (t_ramp * t_ramp) + end_rate * (T - t_ramp)
     return end_rate, distance
 
 
@@ -147,11 +102,8 @@ def step_actuators(
     -------
     ActuatorState
     """
-    if mobility is None or isinstance(mobility, np.ndarray):
-        m = np.ones_like(state.profile_rate) if mobility is None else mobility
-        if _small(command, state.angle, state.profile_rate, m):
-            return _step_small(state, command, limits, T, m)
-    target = np.clip(np.nan_to_num(command), -limits.max_rate, limits.max_rate)
+    # NaN commands nothing; ±inf clips to ±max_rate.
+    target = _clip(np.where(np.isnan(command), 0.0, command), -limits.max_rate, limits.max_rate)
     profile_rate, distance = ramp_profile(state.profile_rate, target, limits.max_accel, T)
     m = np.ones_like(profile_rate) if mobility is None else mobility
     angle = state.angle + m * distance
@@ -163,44 +115,6 @@ def step_actuators(
     rate = np.where(stopped, 0.0, rate)
     profile_rate = np.where(stopped, 0.0, profile_rate)
     return ActuatorState(angle=angle, rate=rate, profile_rate=profile_rate)
-
-
-def _step_small(
-    state: ActuatorState, command: np.ndarray, limits: SteeringLimits, T: float, m: np.ndarray
-) -> ActuatorState:
-    """``step_actuators`` as a per-wheel loop (see the module docstring)."""
-    Om, Am = limits.max_rate, limits.max_accel
-    lo, hi = limits.min_angle, limits.max_angle
-    big = float(np.finfo(float).max)
-    angles, rates, profiles = [], [], []
-    for c, a, p, mi in zip(
-        command.tolist(),
-        state.angle.tolist(),
-        state.profile_rate.tolist(),
-        m.tolist(),
-        strict=True,
-    ):
-        # np.clip(np.nan_to_num(c), -Om, Om)
-        if c != c:
-            c = 0.0
-        elif c == math.inf:
-            c = big
-        elif c == -math.inf:
-            c = -big
-        c = -Om if c < -Om else c
-        c = Om if c > Om else c
-        p, d = _ramp_scalar(p, c, Am, T)
-        a = a + mi * d
-        r = mi * p
-        if a < lo or a > hi:
-            a = lo if a < lo else hi
-            r = p = 0.0
-        angles.append(a)
-        rates.append(r)
-        profiles.append(p)
-    return ActuatorState(
-        angle=np.array(angles), rate=np.array(rates), profile_rate=np.array(profiles)
-    )
 
 
 def ramp_command(
@@ -232,13 +146,6 @@ def ramp_command(
     ndarray, shape (N,)
         Commanded speeds, rad/s.
     """
-    if _small(delta_s, omega_n):
-        return np.array(
-            [
-                _ramp_command_scalar(d, w, limits.max_accel, limits.max_rate, T)
-                for d, w in zip(delta_s.tolist(), omega_n.tolist(), strict=True)
-            ]
-        )
     excess = delta_s - omega_n * T
     sigma = np.where(excess >= 0.0, 1.0, -1.0)
     A = sigma * limits.max_accel
@@ -246,7 +153,7 @@ def ramp_command(
     omega_c = np.where(
         rad >= 0.0, omega_n + A * (T - np.sqrt(np.maximum(rad, 0.0))), omega_n + A * T
     )
-    return np.clip(omega_c, -limits.max_rate, limits.max_rate)
+    return _clip(omega_c, -limits.max_rate, limits.max_rate)
 
 
 def tracking_command(
@@ -278,14 +185,13 @@ def tracking_command(
         Current speed of each unit's ramp, rad/s.
     plan_rate, plan_rate_next : (N,) ndarray
         Planned steering rates at the start and the end of the period, rad/s.
-    limits : SteeringLimits
-    T : float
-        Period, s.
+    limits, T : SteeringLimits, float
+        The units' limits, and the period in s.
 
     Returns
     -------
     ndarray, shape (N,)
-        Commanded speeds, rad/s.
+        Commanded speeds, rad/s, each within ``A_max T`` of ``omega_n``.
     """
     eq9 = ramp_command(delta_s, omega_n, limits, T)
     change = plan_rate_next - plan_rate
@@ -293,18 +199,8 @@ def tracking_command(
     steady = plan_rate_next - 0.5 * change * (1.0 - rho)
     command = steady + (1.0 - rho) * (eq9 - steady)
     reach = limits.max_accel * T
-    command = np.clip(command, omega_n - reach, omega_n + reach)
-    return np.clip(command, -limits.max_rate, limits.max_rate)
-
-
-def _ramp_command_scalar(ds: float, wn: float, Am: float, Om: float, T: float) -> float:
-    """``ramp_command`` of one wheel on floats."""
-    excess = ds - wn * T
-    A = 1.0 * Am if excess >= 0.0 else -1.0 * Am
-    rad = T * T - 2.0 * excess / A
-    wc = wn + A * (T - math.sqrt(rad)) if rad >= 0.0 else wn + A * T
-    wc = -Om if wc < -Om else wc  # np.clip
-    return Om if wc > Om else wc
+    command = _clip(command, omega_n - reach, omega_n + reach)
+    return _clip(command, -limits.max_rate, limits.max_rate)
 
 
 def ramp_reachable(
@@ -373,20 +269,6 @@ def infeasible_for(
     sharp = np.broadcast_to(
         np.asarray(max_accel, dtype=float) * T * (1.0 + tol) + 1e-15, command.shape
     )
-    if _small(command, profile_rate):
-        return np.array(
-            [
-                abs(c) > f or abs(c - p) > s
-                for c, p, f, s in zip(
-                    command.tolist(),
-                    profile_rate.tolist(),
-                    fast.tolist(),
-                    sharp.tolist(),
-                    strict=True,
-                )
-            ],
-            dtype=bool,
-        )
     too_fast = np.abs(command) > fast
     too_sharp = np.abs(command - profile_rate) > sharp
     return too_fast | too_sharp

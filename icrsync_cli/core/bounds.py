@@ -41,6 +41,21 @@ def _reach(p, u0, uf, om, acc):
     return np.where(peak <= om, triangle, trapezoid)
 
 
+def _toward(distance, rate, max_rate, max_accel):
+    """The inputs as float arrays, and the rate toward the target ``u``, clipped to
+    ``±max_rate`` (a unit cannot exceed it): ``(distance, u, max_rate, max_accel)``.
+
+    At the target already (``distance = 0``) the rate's own sign counts as toward, so
+    a moving wheel is not taken to be moving away from where it is.
+    """
+    d = np.asarray(distance, dtype=float)
+    v = np.asarray(rate, dtype=float)
+    om = np.asarray(max_rate, dtype=float)
+    acc = np.asarray(max_accel, dtype=float)
+    sgn = np.where(d != 0.0, np.sign(d), np.where(v >= 0.0, 1.0, -1.0))
+    return d, np.clip(sgn * v, -om, om), om, acc
+
+
 def time_into_band(distance, rate, max_rate, max_accel, band: float, rest_rate: float):
     """Least time from ``(0, rate)`` into ``{|x - distance| <= band, |ẋ| <= rest_rate}``.
 
@@ -74,13 +89,8 @@ def time_into_band(distance, rate, max_rate, max_accel, band: float, rest_rate: 
     ndarray
         s, broadcast shape of the inputs.
     """
-    d = np.asarray(distance, dtype=float)
-    v = np.asarray(rate, dtype=float)
-    om = np.asarray(max_rate, dtype=float)
-    acc = np.asarray(max_accel, dtype=float)
-    sgn = np.where(d != 0.0, np.sign(d), np.where(v >= 0.0, 1.0, -1.0))
+    d, u, om, acc = _toward(distance, rate, max_rate, max_accel)
     D = np.abs(d)
-    u = np.clip(sgn * v, -om, om)  # toward the target is positive
     eps = float(rest_rate)
     p = D - band
     f = D + band
@@ -130,14 +140,7 @@ def time_to_reach(distance, rate, max_rate, max_accel):
     ndarray
         s, broadcast shape of the inputs.
     """
-    d = np.asarray(distance, dtype=float)
-    v = np.asarray(rate, dtype=float)
-    om = np.asarray(max_rate, dtype=float)
-    acc = np.asarray(max_accel, dtype=float)
-    # At the target already (d = 0), as in time_into_band: the rate's own sign, so a
-    # moving wheel is not taken to be moving away from where it is.
-    sgn = np.where(d != 0.0, np.sign(d), np.where(v >= 0.0, 1.0, -1.0))
-    u = np.clip(sgn * v, -om, om)
+    d, u, om, acc = _toward(distance, rate, max_rate, max_accel)
     away = np.maximum(-u, 0.0)
     w = np.maximum(u, 0.0)  # speed toward it after any braking is 0 or u
     Q = np.abs(d) + away * away / (2.0 * acc)

@@ -123,16 +123,8 @@ def _check_positions(positions) -> np.ndarray:
     return p
 
 
-def _check_per_wheel(values, n: int, name: str) -> np.ndarray:
-    v = np.asarray(values, dtype=float)
-    if v.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite")
-    return v
-
-
 def _check_vector(values, size: int, name: str) -> np.ndarray:
+    """``values`` as a finite float array of shape ``(size,)`` (one per wheel, or a 3-vector)."""
     v = np.asarray(values, dtype=float)
     if v.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {v.shape}")
@@ -213,7 +205,7 @@ def drive_speeds_from_icr(positions, steering_angles, n, k: float) -> np.ndarray
         Drive speeds ``u_i`` along ``h_i``, m/s (negative: rolling backwards).
     """
     p = _check_positions(positions)
-    s = _check_per_wheel(steering_angles, p.shape[0], "steering_angles")
+    s = _check_vector(steering_angles, p.shape[0], "steering_angles")
     nx, ny, nz = _check_vector(n, 3, "n")
     return _drive_speeds(p, s, float(nx), float(ny), float(nz), float(k))
 
@@ -331,8 +323,8 @@ def solve_contact(positions, steering_angles, drive_speeds, params: ContactParam
     """
     p = _check_positions(positions)
     n_wheels = p.shape[0]
-    s = _check_per_wheel(steering_angles, n_wheels, "steering_angles")
-    u = _check_per_wheel(drive_speeds, n_wheels, "drive_speeds")
+    s = _check_vector(steering_angles, n_wheels, "steering_angles")
+    u = _check_vector(drive_speeds, n_wheels, "drive_speeds")
     c_lat = float(params.lateral_stiffness)
     c_long = float(params.longitudinal_stiffness)
     rr = float(params.rolling_resistance)

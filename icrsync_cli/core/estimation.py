@@ -21,7 +21,7 @@ from statistics import NormalDist
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import _ramp_scalar, _small, ramp_profile
+from .actuators import ramp_profile
 from .model import SteeringLimits
 
 
@@ -107,26 +107,9 @@ class DriveObserver:
         """
         lim = self.limits
         Om, lo, hi = lim.max_rate, lim.min_angle, lim.max_angle
-        if _small(command, self.profile_rate, self.angle):
-            # The numpy branch below, wheel by wheel on floats (actuators module).
-            rates, angles = [], []
-            for c, r, a in zip(
-                command.tolist(), self.profile_rate.tolist(), self.angle.tolist(), strict=True
-            ):
-                c = -Om if c < -Om else c  # np.clip
-                c = Om if c > Om else c
-                r, d = _ramp_scalar(r, c, lim.max_accel, self.T)
-                a = a + d
-                a = lo if a < lo else a
-                rates.append(r)
-                angles.append(hi if a > hi else a)
-            self.profile_rate, self.angle = np.array(rates), np.array(angles)
-        else:
-            target = np.clip(command, -Om, Om)
-            self.profile_rate, distance = ramp_profile(
-                self.profile_rate, target, lim.max_accel, self.T
-            )
-            self.angle = np.clip(self.angle + distance, lo, hi)
+        target = np.clip(command, -Om, Om)
+        self.profile_rate, distance = ramp_profile(self.profile_rate, target, lim.max_accel, self.T)
+        self.angle = np.clip(self.angle + distance, lo, hi)
         if untrusted is not None and np.any(untrusted):
             grow = np.where(untrusted, max(self.R, VARIANCE_FLOOR), self.Q)
             self.P = self.P + grow

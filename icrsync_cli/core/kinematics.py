@@ -26,10 +26,7 @@ CHARTS = (CARTESIAN, UNISPHERE)
 
 HALF_PI = 0.5 * math.pi
 
-#: Most wheels handled by per-wheel float loops (faster than numpy for so few).
-#: Only arithmetic goes there: numpy's arctan2 rounds differently from math.atan2
-#: on contiguous arrays (it is vectorised), so angles always come from numpy.
-_SMALL = 64
+_EYE3 = np.eye(3)
 
 
 def chart_for_mode(mode: str) -> str:
@@ -224,14 +221,62 @@ def n_from_q(q: np.ndarray, chart: str) -> np.ndarray:
     -------
     ndarray, shape (3,)
     """
+    n = chart_point(q, chart)
+    return n / vector_norm(n) if chart == CARTESIAN else n
+
+
+def chart_point(q: np.ndarray, chart: str, order: int = 0) -> np.ndarray:
+    """Homogeneous ICR at chart points, and its derivatives in the chart (docs/theory.md §2).
+
+    The one place each chart's map is written: ``(x, y, 1)`` (cartesian, not
+    normalised) and ``(cos θ sin φ, sin θ sin φ, cos φ)`` (unisphere). ``U`` and ``W``
+    are linear in ``n`` (``axis_terms``), so ``axis_terms`` of these rows gives
+    their chart derivatives too.
+
+    Parameters
+    ----------
+    q : (..., 2) array_like
+        Chart points, m or rad.
+    chart : str
+    order : int
+        0: ``n`` alone; 1: also ``∂n/∂q0``, ``∂n/∂q1``; 2: also ``∂²n/∂q0²``,
+        ``∂²n/∂q0∂q1``, ``∂²n/∂q1²`` (zero for the cartesian chart).
+
+    Returns
+    -------
+    ndarray
+        ``(..., 3)`` for order 0, else ``(..., 3 or 6, 3)``: the rows above in order.
+    """
+    q = np.asarray(q, dtype=float)
+    rows = np.zeros(q.shape[:-1] + ((1, 3, 6)[order], 3))
+    n = rows[..., 0, :]
     if chart == CARTESIAN:
-        v = np.array([q[0], q[1], 1.0], dtype=float)
-        return v / vector_norm(v)
-    if chart == UNISPHERE:
-        phi, theta = float(q[0]), float(q[1])
-        sp = math.sin(phi)
-        return np.array([math.cos(theta) * sp, math.sin(theta) * sp, math.cos(phi)])
-    raise ValueError(f"unknown chart {chart!r}")
+        n[..., :2] = q
+        n[..., 2] = 1.0
+        if order:
+            rows[..., 1, 0] = rows[..., 2, 1] = 1.0
+        return n if order == 0 else rows
+    if chart != UNISPHERE:
+        raise ValueError(f"unknown chart {chart!r}")
+    sin, cos = np.sin(q), np.cos(q)
+    sp, st, cp, ct = sin[..., 0], sin[..., 1], cos[..., 0], cos[..., 1]
+    n[..., 0] = ct * sp
+    n[..., 1] = st * sp
+    n[..., 2] = cp
+    if order == 0:
+        return n
+    d0, d1 = rows[..., 1, :], rows[..., 2, :]
+    d0[..., 0] = ct * cp
+    d0[..., 1] = st * cp
+    d0[..., 2] = -sp
+    d1[..., 0] = -n[..., 1]
+    d1[..., 1] = n[..., 0]
+    if order > 1:
+        rows[..., 3, :] = -n
+        rows[..., 4, 0] = -d0[..., 1]
+        rows[..., 4, 1] = d0[..., 0]
+        rows[..., 5, :2] = -n[..., :2]
+    return rows
 
 
 def unisphere_representatives(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -306,11 +351,29 @@ def _normalise_theta(q: np.ndarray) -> np.ndarray:
 def axis_terms(positions: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``U_i = n_x - wx_i n_z`` and ``W_i = n_y - wy_i n_z`` (docs/theory.md §1).
 
+    The one place the homogeneous form is written. Linear in ``n``: applied to a
+    derivative of ``n`` it gives the derivative of ``U`` and ``W``.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    n : (..., 3) ndarray
+        Homogeneous ICRs (any scale), or their derivatives.
+
     Returns
     -------
-    U, W : ndarray, shape (N,)
+    U, W : ndarray, shape (..., N)
     """
-    return n[0] - positions[:, 0] * n[2], n[1] - positions[:, 1] * n[2]
+    n = np.asarray(n, dtype=float)
+    nz = n[..., 2:3]
+    return n[..., 0:1] - positions[:, 0] * nz, n[..., 1:2] - positions[:, 1] * nz
+
+
+def axis_z(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``Z_i = W_i - i U_i`` (docs/theory.md §1), shape (..., N): ``s_i = arg Z_i`` mod pi."""
+    U, W = axis_terms(positions, n)
+    return W - 1j * U
 
 
 def angles_from_UW(U: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -342,39 +405,18 @@ def steering_angles_from_n(positions: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 
 def _chart_terms(positions: np.ndarray, q: np.ndarray, chart: str):
-    """U, W, their gradients (N, 2) and Hessians (N, 2, 2) in a chart (docs/theory.md §3)."""
-    N = positions.shape[0]
-    wx, wy = positions[:, 0], positions[:, 1]
+    """``U``, ``W`` (N,) at the chart point ``q``, their gradients and Hessians.
+
+    ``grad`` is ``(∂U/∂q0, ∂U/∂q1, ∂W/∂q0, ∂W/∂q1)`` and ``hess`` is
+    ``(∂²U/∂q0², ∂²U/∂q0∂q1, ∂²U/∂q1², ∂²W/∂q0², ∂²W/∂q0∂q1, ∂²W/∂q1²)``, each (N,)
+    (docs/theory.md §3). For the cartesian chart both are None: ``∇U = (1, 0)``,
+    ``∇W = (0, 1)`` and the Hessians vanish.
+    """
     if chart == CARTESIAN:
-        U = q[0] - wx
-        W = q[1] - wy
-        dU = np.zeros((N, 2))
-        dU[:, 0] = 1.0
-        dW = np.zeros((N, 2))
-        dW[:, 1] = 1.0
-        return U, W, dU, dW, None, None
-    if chart != UNISPHERE:
-        raise ValueError(f"unknown chart {chart!r}")
-    phi, theta = float(q[0]), float(q[1])
-    sp, cp = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    U = ct * sp - wx * cp
-    W = st * sp - wy * cp
-    dU = np.empty((N, 2))
-    dU[:, 0] = ct * cp + wx * sp
-    dU[:, 1] = -st * sp
-    dW = np.empty((N, 2))
-    dW[:, 0] = st * cp + wy * sp
-    dW[:, 1] = ct * sp
-    hU = np.empty((N, 2, 2))
-    hU[:, 0, 0] = -U
-    hU[:, 0, 1] = hU[:, 1, 0] = -st * cp
-    hU[:, 1, 1] = -ct * sp
-    hW = np.empty((N, 2, 2))
-    hW[:, 0, 0] = -W
-    hW[:, 0, 1] = hW[:, 1, 0] = ct * cp
-    hW[:, 1, 1] = -st * sp
-    return U, W, dU, dW, hU, hW
+        U, W = axis_terms(positions, chart_point(q, chart))
+        return U, W, None, None
+    U, W = axis_terms(positions, chart_point(q, chart, 2))  # (6, N)
+    return U[0], W[0], (U[1], U[2], W[1], W[2]), (U[3], U[4], U[5], W[3], W[4], W[5])
 
 
 def steering_angles(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
@@ -443,12 +485,7 @@ def chart_axis_terms(
     -------
     U, W : ndarray, shape (N,)
     """
-    if chart == CARTESIAN:
-        return q0 - positions[:, 0], q1 - positions[:, 1]
-    if chart != UNISPHERE:
-        raise ValueError(f"unknown chart {chart!r}")
-    sp, cp = math.sin(q0), math.cos(q0)
-    return math.cos(q1) * sp - positions[:, 0] * cp, math.sin(q1) * sp - positions[:, 1] * cp
+    return axis_terms(positions, chart_point((q0, q1), chart))
 
 
 def chart_terms_batch(positions: np.ndarray, qs: np.ndarray, chart: str):
@@ -470,18 +507,11 @@ def chart_terms_batch(positions: np.ndarray, qs: np.ndarray, chart: str):
         broadcastable to (K, N); None for the cartesian chart, where ``∇U = (1, 0)``
         and ``∇W = (0, 1)``.
     """
-    wx, wy = positions[:, 0], positions[:, 1]
     if chart == CARTESIAN:
-        return qs[:, 0:1] - wx, qs[:, 1:2] - wy, None
-    if chart != UNISPHERE:
-        raise ValueError(f"unknown chart {chart!r}")
-    phi, theta = qs[:, 0:1], qs[:, 1:2]
-    sp, cp = np.sin(phi), np.cos(phi)
-    st, ct = np.sin(theta), np.cos(theta)
-    ctsp, stsp = ct * sp, st * sp
-    U = ctsp - wx * cp
-    W = stsp - wy * cp
-    return U, W, (ct * cp + wx * sp, -stsp, st * cp + wy * sp, ctsp)
+        U, W = axis_terms(positions, chart_point(qs, chart))
+        return U, W, None
+    U, W = axis_terms(positions, chart_point(qs, chart, 1))  # (K, 3, N)
+    return U[:, 0], W[:, 0], (U[:, 1], U[:, 2], W[:, 1], W[:, 2])
 
 
 def jacobian_batch(U: np.ndarray, W: np.ndarray, grad) -> tuple[np.ndarray, np.ndarray]:
@@ -509,9 +539,8 @@ def jacobian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarray:
     ndarray, shape (N, 2)
         rad per chart unit (rad/m or rad/rad).
     """
-    q = np.asarray(q, dtype=float)
-    U, W, grad = chart_terms_batch(positions, q.reshape(1, 2), chart)
-    J0, J1 = jacobian_batch(U[0], W[0], None if grad is None else [c[0] for c in grad])
+    U, W, grad, _ = _chart_terms(positions, q, chart)
+    J0, J1 = jacobian_batch(U, W, grad)
     J = np.empty((positions.shape[0], 2))
     J[:, 0] = J0
     J[:, 1] = J1
@@ -539,35 +568,24 @@ def jacobian_and_second_order(
     g : ndarray, shape (N,)
         rad/s^2.
     """
-    if chart == CARTESIAN:
-        # ∇U = (1, 0), ∇W = (0, 1): J = (-W, U) / r2, U̇ = v0, Ẇ = v1, no Hessians.
-        # (The same floating-point operations as the general formulas below.)
-        q0, q1 = float(q[0]), float(q[1])
-        v0, v1 = float(qdot[0]), float(qdot[1])
-        if positions.shape[0] <= _SMALL:
-            rows, g = [], []
-            for wx, wy in positions.tolist():
-                U, W = q0 - wx, q1 - wy
-                r2 = U * U + W * W
-                rows.append((-W / r2, U / r2))
-                g.append(-2.0 * (U * v1 - W * v0) * (U * v0 + W * v1) / (r2 * r2))
-            return np.array(rows), np.array(g)
-        U, W = q0 - positions[:, 0], q1 - positions[:, 1]
-        r2 = U * U + W * W
-        J = np.empty((positions.shape[0], 2))
-        J[:, 0] = -W / r2
-        J[:, 1] = U / r2
-        return J, -2.0 * (U * v1 - W * v0) * (U * v0 + W * v1) / (r2 * r2)
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(qdot, dtype=float)
-    U, W, dU, dW, hU, hW = _chart_terms(positions, q, chart)
+    U, W, grad, hess = _chart_terms(positions, q, chart)
+    v0, v1 = float(qdot[0]), float(qdot[1])
+    J0, J1 = jacobian_batch(U, W, grad)
+    J = np.empty((U.shape[0], 2))
+    J[:, 0] = J0
+    J[:, 1] = J1
+    if grad is None:  # cartesian: U̇ = v0, Ẇ = v1
+        Udot, Wdot = v0, v1
+    else:
+        dU0, dU1, dW0, dW1 = grad
+        Udot, Wdot = dU0 * v0 + dU1 * v1, dW0 * v0 + dW1 * v1
     r2 = U * U + W * W
-    J = (U[:, None] * dW - W[:, None] * dU) / r2[:, None]
-    Udot = dU @ v
-    Wdot = dW @ v
     g = -2.0 * (U * Wdot - W * Udot) * (U * Udot + W * Wdot) / (r2 * r2)
-    vhU = np.einsum("a,iab,b->i", v, hU, v)
-    vhW = np.einsum("a,iab,b->i", v, hW, v)
+    if hess is None:  # cartesian: no curvature terms
+        return J, g
+    hU00, hU01, hU11, hW00, hW01, hW11 = hess
+    vhU = hU00 * (v0 * v0) + 2.0 * hU01 * (v0 * v1) + hU11 * (v1 * v1)
+    vhW = hW00 * (v0 * v0) + 2.0 * hW01 * (v0 * v1) + hW11 * (v1 * v1)
     return J, g + (U * vhW - W * vhU) / r2
 
 
@@ -586,13 +604,21 @@ def angle_hessian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarra
     -------
     ndarray, shape (N, 2, 2)
     """
-    q = np.asarray(q, dtype=float)
-    U, W, dU, dW, hU, hW = _chart_terms(positions, q, chart)
+    U, W, grad, hess = _chart_terms(positions, q, chart)
+    N = U.shape[0]
+    dU, dW = np.zeros((N, 2)), np.zeros((N, 2))
+    if grad is None:
+        dU[:, 0] = dW[:, 1] = 1.0
+    else:
+        dU[:, 0], dU[:, 1], dW[:, 0], dW[:, 1] = grad
     r2 = U * U + W * W
     numer = U[:, None] * dW - W[:, None] * dU  # (N, 2), index a
     # d numer_a / d q_b
     dnum = dU[:, None, :] * dW[:, :, None] - dW[:, None, :] * dU[:, :, None]
-    if hU is not None:
+    if hess is not None:
+        hU00, hU01, hU11, hW00, hW01, hW11 = hess
+        hU = np.stack([hU00, hU01, hU01, hU11], axis=-1).reshape(N, 2, 2)
+        hW = np.stack([hW00, hW01, hW01, hW11], axis=-1).reshape(N, 2, 2)
         dnum = dnum + U[:, None, None] * hW - W[:, None, None] * hU
     dr2 = 2.0 * (U[:, None] * dU + W[:, None] * dW)  # (N, 2), index b
     return dnum / r2[:, None, None] - numer[:, :, None] * dr2[:, None, :] / (r2 * r2)[:, None, None]
@@ -603,37 +629,14 @@ def angle_hessian(positions: np.ndarray, q: np.ndarray, chart: str) -> np.ndarra
 # ---------------------------------------------------------------------------
 
 
-def transition_problem(
-    positions: np.ndarray,
-    limits: SteeringLimits,
-    mode: str,
-    icr_from: tuple[float, float] | None,
-    icr_to: tuple[float, float],
-    samples: int = 400,
-    reference: np.ndarray | None = None,
-) -> str | None:
+def transition_problem(*args, **kwargs) -> str | None:
     """Why a target ICR cannot be reached from the previous one, or ``None``.
 
-    ``transition_route`` without the route: the reason when no representative of the
-    target is reachable along a straight chart path.
-
-    Parameters
-    ----------
-    positions : (N, 2) ndarray
-        Wheel positions, m, body frame.
-    limits : SteeringLimits
-    mode : str
-    icr_from : (2,) tuple or None
-        Previous target ``(x, y)``, m, possibly infinite; ``None`` for the first event.
-    icr_to : (2,) tuple
-        New target.
-    samples : int
-        Points checked along the path.
-    reference : (N,) ndarray, optional
-        The wheels' angles at ``icr_from``, rad (which side of a stop they are on);
-        default ``steering_angles_from_n`` of it.
+    ``transition_route(*args, **kwargs)`` without the route (same parameters): the
+    reason when no representative of the target is reachable along a straight chart
+    path.
     """
-    return transition_route(positions, limits, mode, icr_from, icr_to, samples, reference)[0]
+    return transition_route(*args, **kwargs)[0]
 
 
 def transition_route(
@@ -654,6 +657,22 @@ def transition_route(
     wheel's angle continuing from its angle at the start (``reference``) inside
     its range. Ackermann mode may pass through infinity; point-turn mode may not
     reach it.
+
+    Parameters
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    limits : SteeringLimits
+    mode : str
+    icr_from : (2,) tuple or None
+        Previous target ``(x, y)``, m, possibly infinite; ``None`` for the first event.
+    icr_to : (2,) tuple
+        New target.
+    samples : int
+        Points checked along the path.
+    reference : (N,) ndarray, optional
+        The wheels' angles at ``icr_from``, rad (which side of a stop they are on);
+        default ``steering_angles_from_n`` of it.
 
     Returns
     -------
@@ -804,13 +823,8 @@ def straight_path_problem(
     q1 = np.asarray(q1, dtype=float)
     lam = np.linspace(0.0, 1.0, samples)
     qs = q0[None, :] + lam[:, None] * (q1 - q0)[None, :]
-    if chart == CARTESIAN:
-        n = np.column_stack([qs, np.ones(samples)])  # U, W in metres
-    else:
-        sp = np.sin(qs[:, 0])
-        n = np.column_stack([np.cos(qs[:, 1]) * sp, np.sin(qs[:, 1]) * sp, np.cos(qs[:, 0])])
-    U = n[:, 0:1] - positions[None, :, 0] * n[:, 2:3]  # (samples, N)
-    W = n[:, 1:2] - positions[None, :, 1] * n[:, 2:3]
+    n = chart_point(qs, chart)  # cartesian: U, W in metres
+    U, W = axis_terms(positions, n)  # (samples, N)
     angles = continuous_angles(U, W, reference)
     if chart == UNISPHERE and np.any(np.abs(n[1:-1, 2]) > 1.0 - 1e-12):
         return "the path passes the unisphere chart's pole (the rover centre)", angles[-1]
@@ -978,8 +992,7 @@ def initial_icr(positions: np.ndarray, angles: np.ndarray) -> np.ndarray:
     if candidates.shape[0] == 0:
         raise ValueError("no two wheel axes intersect; cannot initialise the ICR")
     # One (M, N) evaluation for all candidates.
-    U = candidates[:, 0:1] - positions[:, 0] * candidates[:, 2:3]
-    W = candidates[:, 1:2] - positions[:, 1] * candidates[:, 2:3]
+    U, W = axis_terms(positions, candidates)
     dev = wrap_axis(angles_from_UW(U, W) - angles)
     var = np.mean(dev * dev, axis=1)
     return candidates[int(np.argmin(var))]
@@ -1001,30 +1014,28 @@ def _fit(
     Minimises ``cost = Σ_i wrap(s_i(n) - s_i)²`` on the sphere, with steps in the
     tangent plane at the current ``n`` (``tangent_basis``, a gnomonic chart, so the
     parallel-wheel case needs no special handling). The residuals and their
-    derivatives along the tangent plane use
-    ``Z_i = W_i - i U_i = (n_y - i n_x) - n_z b_i`` with ``b_i = wy_i - i wx_i``
-    (docs/theory.md §1), so that ``s_i = arg Z_i`` and
-    ``∂s_i/∂n · e = Im((e_y - i e_x - e_z b_i) / Z_i)``. The damped 2×2 normal
-    equations ``(H + μ (tr H + 1e-12) I) step = -grad`` are solved in closed form.
-    A step is kept when it does not raise the cost (then ``μ`` shrinks by 0.3),
-    else ``μ`` grows tenfold, at most 8 times; the fit stops when no step is kept
-    or the step is shorter than ``tol``.
+    derivatives use ``Z_i = W_i - i U_i`` (``axis_z``, linear in ``n``):
+    ``s_i = arg Z_i`` and ``∂s_i/∂n · e = Im(Z_i(e) / Z_i(n))``. The damped 2×2
+    normal equations ``(H + μ (tr H + 1e-12) I) step = -grad`` are solved in closed
+    form. A step is kept when it does not raise the cost (then ``μ`` shrinks by
+    0.3), else ``μ`` grows tenfold, at most 8 times; the fit stops when no step is
+    kept or the step is shorter than ``tol``.
     """
-    b = positions[:, 1] - 1j * positions[:, 0]
     nx, ny, nz = (float(c) for c in n)
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
     nx, ny, nz = nx / norm, ny / norm, nz / norm
-    Z = complex(ny, -nx) - nz * b
+    # Z is linear in n: Z(n) = n · (Z(e_x), Z(e_y), Z(e_z)), one product per trial.
+    basis = axis_z(positions, _EYE3)  # (3, N)
+    Z = np.array([nx, ny, nz]) @ basis
     r = _wrapped_residual(Z, angles)
     cost = float(r @ r)
     mu = 1e-6
     for _ in range(iterations):
-        (e1x, e1y, e1z), (e2x, e2y, e2z) = (map(float, e) for e in tangent_basis(nx, ny, nz))
-        # A = ∂s/∂n · [e1, e2], shape (N, 2)
-        dZ = np.array([complex(e1y, -e1x), complex(e2y, -e2x)]) - b[:, None] * np.array([e1z, e2z])
-        A = (dZ / Z[:, None]).imag
-        (h00, h01), (_, h11) = (A.T @ A).tolist()
-        g0, g1 = (A.T @ r).tolist()
+        e1, e2 = (tuple(map(float, e)) for e in tangent_basis(nx, ny, nz))
+        (e1x, e1y, e1z), (e2x, e2y, e2z) = e1, e2
+        A = ((np.array([e1, e2]) @ basis) / Z).imag  # ∂s/∂n · [e1, e2], (2, N)
+        (h00, h01), (_, h11) = (A @ A.T).tolist()
+        g0, g1 = (A @ r).tolist()
         trace = h00 + h11 + 1e-12
         improved = False
         for _ in range(8):
@@ -1039,7 +1050,7 @@ def _fit(
             cz = nz + e1z * s0 + e2z * s1
             norm = math.sqrt(cx * cx + cy * cy + cz * cz)
             cx, cy, cz = cx / norm, cy / norm, cz / norm
-            Zc = complex(cy, -cx) - cz * b
+            Zc = np.array([cx, cy, cz]) @ basis
             rc = _wrapped_residual(Zc, angles)
             cc = float(rc @ rc)
             if cc <= cost:
@@ -1053,17 +1064,26 @@ def _fit(
     return np.array([nx, ny, nz]), cost
 
 
-def fit_icr(
+def fit_icr(*args, **kwargs) -> np.ndarray:
+    """The ICR that best explains a set of steering angles (docs/theory.md §9).
+
+    ``fit_icr_rmse`` (same parameters) without the RMSE: unit homogeneous ICR, shape
+    (3,), canonical sign.
+    """
+    return fit_icr_rmse(*args, **kwargs)[0]
+
+
+def fit_icr_rmse(
     positions: np.ndarray,
     angles: np.ndarray,
     n0: np.ndarray | None = None,
     iterations: int = 20,
     tol: float = 1e-12,
-) -> np.ndarray:
-    """The ICR that best explains a set of steering angles (docs/theory.md §9).
+) -> tuple[np.ndarray, float]:
+    """The ICR that best explains a set of steering angles, and the steering RMSE there.
 
     Minimises ``Σ_i wrap(s_i(n) - s_i)²`` by Levenberg-Marquardt on the sphere
-    (``_fit``).
+    (``_fit``, docs/theory.md §9); the RMSE comes from the fit's own last residuals.
 
     Parameters
     ----------
@@ -1077,25 +1097,6 @@ def fit_icr(
         Maximum LM iterations.
     tol : float
         Stop when the step norm falls below this.
-
-    Returns
-    -------
-    ndarray, shape (3,)
-        Unit homogeneous ICR, canonical sign.
-    """
-    return fit_icr_rmse(positions, angles, n0, iterations, tol)[0]
-
-
-def fit_icr_rmse(
-    positions: np.ndarray,
-    angles: np.ndarray,
-    n0: np.ndarray | None = None,
-    iterations: int = 20,
-    tol: float = 1e-12,
-) -> tuple[np.ndarray, float]:
-    """``fit_icr`` and the steering RMSE at the fitted ICR (docs/theory.md §9).
-
-    The RMSE comes from the fit's own last residuals.
 
     Returns
     -------

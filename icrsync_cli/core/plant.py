@@ -129,7 +129,8 @@ def plant_step(
     stopped at the mechanical range, and through the backlash to the wheel.
     """
     applied, pending = _delayed(state.pending, command)
-    target = np.clip(np.nan_to_num(applied), -model.max_rate, model.max_rate)
+    # NaN commands nothing; ±inf clips to ±max_rate (np.nan_to_num then np.clip, cheaper).
+    target = np.clip(np.where(np.isnan(applied), 0.0, applied), -model.max_rate, model.max_rate)
     units = state.units
     profile, distance = ramp_profile(units.profile_rate, target, model.max_accel, T)
     if model.lag.any():
