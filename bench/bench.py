@@ -249,11 +249,30 @@ def _load() -> list[float] | None:
         return None
 
 
-def table(results: dict) -> str:
-    lines = [f"{'benchmark':<46} {'median':>14} {'p10':>10}"]
+#: The committed measurement (``--out bench/results.json``): the "last" column.
+LAST = ROOT / "bench" / "results.json"
+
+#: What the table says where issue 16's batch engine would be measured.
+NO_BATCH = (
+    "no batch engine: a sweep runs one simulation per task (R = 1); "
+    "runs/s at R = 100, 1,000 and 10,000 are not measured"
+)
+
+
+def _last_figures(path: Path = LAST) -> dict[str, str]:
+    """The committed figures by table label (empty when there is no readable file)."""
+    try:
+        return {label: value for label, value, _ in _rows(json.loads(path.read_text("utf-8")))}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _rows(results: dict) -> list[tuple[str, str, str]]:
+    """The table's rows: label, median, p10."""
+    rows = []
 
     def add(label: str, value: str, low: str = "") -> None:
-        lines.append(f"{label:<46} {value:>14} {low:>10}")
+        rows.append((label, value, low))
 
     def us(d: dict) -> tuple[str, str]:
         return f"{d['median_us']:.1f} µs", f"{d['p10_us']:.1f}"
@@ -271,14 +290,24 @@ def table(results: dict) -> str:
                 add(f"sm step + EKF, {n} wheels", f"{r['sm_plus_ekf_median_us']:.1f} µs")
         add(f"nm step, {n} wheels", *us(r["nm_step"]))
     c = results["cli_run"]
-    add(f"icrsync run point_turn (x{c['repeats']}, wall)", f"{c['median_s']:.2f} s")
+    add("icrsync run point_turn (wall)", f"{c['median_s']:.2f} s")
     s = results["sweep"]
     for w in (1, 2):
         add(
-            f"sweep {s['tasks']} runs of 170 s, workers={w}",
+            f"sweep, runs of 170 s, workers={w}",
             f"{s[f'workers_{w}']['runs_per_s']:.3f} runs/s",
         )
     add("sweep speedup, 2 workers vs 1", f"{s['speedup_2_vs_1']:.2f}x")
+    return rows
+
+
+def table(results: dict, last: dict[str, str] | None = None) -> str:
+    """The figures, each beside the committed one (``last``, by label) where known."""
+    last = _last_figures() if last is None else last
+    lines = [f"{'benchmark':<46} {'median':>14} {'p10':>10} {'last':>14}"]
+    for label, value, low in _rows(results):
+        lines.append(f"{label:<46} {value:>14} {low:>10} {last.get(label, ''):>14}")
+    lines.append(NO_BATCH)
     m = results["machine"]
     lines.append(
         f"machine: {m['cpu_count']} CPUs ({m.get('cpus_usable', '?')} usable), "
@@ -321,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
         "sweep": bench_sweep(sweep_runs),
     }
     results["load_average_end"] = _load()
+    results["batch_engine"] = NO_BATCH
     print(table(results))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     part = args.out.with_name(args.out.name + ".part")

@@ -510,23 +510,12 @@ def compare(
 
     Example: icrsync compare sm sm:saturation=paper nm
     """
-    from .experiment import NonFiniteError, RunRequest, execute, summary_json
+    from .experiment import RunRequest, summary_json
     from .files import write_text
-    from .inputs.config import load_sequence, load_suite
     from .report.optimum_table import load_table, sequence_optimum
     from .report.reporting import comparison_cells, comparison_table, transition_table
 
-    sequences = sequences or _input_file(None, None, SHIPPED_SEQUENCES)
-    loaded = []
-    with _user_errors(ctx):
-        expanded = []
-        for path in sequences:
-            expanded.extend(load_suite(path) or [path])
-        for path in expanded:
-            loaded.append((path, *load_sequence(path, rover_override=rover_path)))
-    names = [s.name for _, s, _, _ in loaded]
-    if len(set(names)) != len(names):
-        _fail(f"two sequences share a name ({', '.join(names)}); their logs would collide")
+    loaded = _compare_inputs(ctx, sequences, rover_path)
     jobs = [
         (path, seq, rover, rpath, ctrl, seed + r)
         for path, seq, rover, rpath in loaded
@@ -546,6 +535,63 @@ def compare(
         _check_budget(path, probe, max_log_bytes)
     with _user_errors(ctx):
         _remove_stale(out_dir)
+    results, logs, stop = _compare_runs(
+        ctx, jobs, out_dir, repeats, seed, no_estimator, log_format, max_log_bytes
+    )
+    table = load_table()
+    optimum = {seq.name: sequence_optimum(table, rover, seq) for _, seq, rover, _ in loaded}
+    cells = comparison_cells(results, optimum)
+    click.echo(comparison_table(cells))
+    if per_transition:
+        click.echo("")
+        click.echo(transition_table(results, optimum))
+    written = [_compare_log(out_dir, seq.name, c, s, repeats) for _, seq, _, _, c, s in jobs]
+    if not no_figures and cells and not stop():
+        figures = _compare_figures(cells, {} if bags else logs, out_dir)  # figures read JSON logs
+        written += figures
+        click.echo(f"figures: {len(figures)} files in {out_dir}")
+    with _user_errors(ctx):
+        write_text(
+            out_dir / "summary.json",
+            summary_json(
+                {
+                    "cells": cells,
+                    "runs": [s for v in results.values() for s in v],
+                    "files": sorted(p.relative_to(out_dir).as_posix() for p in written),
+                }
+            ),
+        )
+    click.echo(f"logs and summary.json: {out_dir}")
+    if stop():
+        click.echo("icrsync: interrupted; finished logs are complete", err=True)
+        sys.exit(stop.exit_code)
+
+
+def _compare_inputs(ctx, sequences, rover_path) -> list[tuple]:
+    """``compare``'s sequences (suites expanded), each as ``(path, sequence, rover,
+    rover path)``; two sequences of one name are refused (their logs would collide)."""
+    from .inputs.config import load_sequence, load_suite
+
+    sequences = sequences or _input_file(None, None, SHIPPED_SEQUENCES)
+    loaded = []
+    with _user_errors(ctx):
+        expanded = []
+        for path in sequences:
+            expanded.extend(load_suite(path) or [path])
+        for path in expanded:
+            loaded.append((path, *load_sequence(path, rover_override=rover_path)))
+    names = [s.name for _, s, _, _ in loaded]
+    if len(set(names)) != len(names):
+        _fail(f"two sequences share a name ({', '.join(names)}); their logs would collide")
+    return loaded
+
+
+def _compare_runs(ctx, jobs, out_dir, repeats, seed, no_estimator, log_format, max_log_bytes):
+    """Run ``compare``'s jobs until done or stopped: the summaries by (sequence,
+    label), the first seed's log paths by sequence, and the stop flag."""
+    from .experiment import NonFiniteError, RunRequest, execute
+
+    bags = log_format == "ros2"
     results: dict[tuple[str, str], list[dict]] = {}
     logs: dict[str, list[Path]] = {}
     with (
@@ -579,33 +625,7 @@ def compare(
             if s == seed:
                 logs.setdefault(seq.name, []).append(out)
             bar.update(1)
-    table = load_table()
-    optimum = {seq.name: sequence_optimum(table, rover, seq) for _, seq, rover, _ in loaded}
-    cells = comparison_cells(results, optimum)
-    click.echo(comparison_table(cells))
-    if per_transition:
-        click.echo("")
-        click.echo(transition_table(results, optimum))
-    written = [_compare_log(out_dir, seq.name, c, s, repeats) for _, seq, _, _, c, s in jobs]
-    if not no_figures and cells and not stop():
-        figures = _compare_figures(cells, {} if bags else logs, out_dir)  # figures read JSON logs
-        written += figures
-        click.echo(f"figures: {len(figures)} files in {out_dir}")
-    with _user_errors(ctx):
-        write_text(
-            out_dir / "summary.json",
-            summary_json(
-                {
-                    "cells": cells,
-                    "runs": [s for v in results.values() for s in v],
-                    "files": sorted(p.relative_to(out_dir).as_posix() for p in written),
-                }
-            ),
-        )
-    click.echo(f"logs and summary.json: {out_dir}")
-    if stop():
-        click.echo("icrsync: interrupted; finished logs are complete", err=True)
-        sys.exit(stop.exit_code)
+    return results, logs, stop
 
 
 def _compare_log(out_dir: Path, name: str, ctrl, seed: int, repeats: int) -> Path:

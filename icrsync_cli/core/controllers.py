@@ -215,41 +215,6 @@ def project_to_polygon(a_des: np.ndarray, G: np.ndarray, h: np.ndarray) -> tuple
     return cand[best], True
 
 
-def _min_nan(a: float, b: float) -> float:
-    """``np.minimum(a, b)`` of two floats: NaN if either is NaN."""
-    if a != a or b != b:
-        return math.nan
-    return b if b < a else a
-
-
-def _nanmin(values: list[float]) -> float:
-    """``np.min`` of a non-empty list of floats: NaN if any is NaN."""
-    for v in values:
-        if v != v:
-            return math.nan
-    return min(values)
-
-
-def _last_row_jacobian(U: np.ndarray, W: np.ndarray, grad) -> np.ndarray:
-    """``J`` (N, 2) at the last row of ``kinematics.chart_terms_batch`` output.
-
-    ``kinematics.jacobian_batch`` of that row, on floats (the same operations).
-    """
-    u, w = U[-1].tolist(), W[-1].tolist()
-    if grad is None:  # cartesian
-        rows = []
-        for ui, wi in zip(u, w, strict=True):
-            r2 = ui * ui + wi * wi
-            rows.append((-wi / r2, ui / r2))
-        return np.array(rows)
-    dU0, dU1, dW0, dW1 = (np.broadcast_to(c[-1], (len(u),)).tolist() for c in grad)
-    rows = []
-    for ui, wi, a0, a1, b0, b1 in zip(u, w, dU0, dU1, dW0, dW1, strict=True):
-        r2 = ui * ui + wi * wi
-        rows.append(((ui * b0 - wi * a0) / r2, (ui * b1 - wi * a1) / r2))
-    return np.array(rows)
-
-
 def _inside_polygon(
     a: np.ndarray,
     J: np.ndarray,
@@ -663,33 +628,27 @@ class SynchronizedController:
         ``path`` is ``_path_terms`` at ``state`` when the caller already has it, and
         ``all_active`` is ``self.active.all()``.
         """
-        g_kv, g_ka = self.gains.kv, self.gains.ka
         T = self.T
         q, qdot = state.q, state.qdot
-        q0, q1 = float(q[0]), float(q[1])
-        v0, v1 = float(qdot[0]), float(qdot[1])
-        t0, t1 = float(self.target_q[0]), float(self.target_q[1])
-        d0, d1 = t0 - q0, t1 - q1  # toward the target
         if self.mode == POINT_TURN:
-            # potential_field (eq. 7) on scalars, the same operations
-            scale = _min_nan(1.0, math.sqrt(d0 * d0 + d1 * d1) / max(self.reference_distance, 1e-9))
-            centre = repulsion_centre(q1, self._frontiers)
-            f0, f1 = d0 + 0.0, d1 + -self.gains.repulsion * (q1 - centre) * scale  # f_a + f_r
+            centre = repulsion_centre(float(q[1]), self._frontiers)
+            field = potential_field(
+                q, self.target_q, self.gains.repulsion, self.reference_distance, centre
+            )
         else:
-            f0, f1 = d0, d1
+            field = self.target_q - q
         active = self.active
         if all_active is None:
             all_active = bool(active.all())
         P = self.positions if all_active else self.positions[active]
-        chart = self.chart
-        J, g = kin.jacobian_and_second_order(P, q, qdot, chart)
+        J, g = kin.jacobian_and_second_order(P, q, qdot, self.chart)
         A = (1.0 - self.options.margin) * self.limits.max_accel
         Om = (1.0 - self.options.margin) * self.limits.max_rate
-        vd0, vd1 = g_kv * f0, g_kv * f1
+        v_des = self.gains.kv * field
         if self.options.saturation == SATURATION_PAPER:
-            return paper_saturation(J, g, g_ka * (np.array([vd0, vd1]) - qdot), A)
+            return paper_saturation(J, g, self.gains.ka * (v_des - qdot), A)
         if path is None:
-            path = self._path_terms(q0, q1, v0, v1)
+            path = self._path_terms(float(q[0]), float(q[1]), float(qdot[0]), float(qdot[1]))
         U, W, grad, angles = path
         if not all_active:
             # (C order, as the sum over the path below must add in the same order.)
@@ -702,54 +661,11 @@ class SynchronizedController:
         # That is the last row of the path terms. (The products with J stay matrix
         # products: BLAS rounds them differently from written-out sums, and the
         # closed loop through the EKF amplifies any rounding difference.)
-        J1 = _last_row_jacobian(U, W, grad)
+        last = None if grad is None else tuple(np.broadcast_to(c[-1], U[-1].shape) for c in grad)
+        J1 = np.stack(kin.jacobian_batch(U[-1], W[-1], last), axis=-1)
         J1v = J1 @ qdot
-        # Ask only for an ICR speed the wheels can reach, keeping the field's
-        # direction; otherwise the projection trades direction for speed and the ICR
-        # leaves the field's path toward a frontier.
-        # Each wheel must also be able to stop on its target angle: cap its implied
-        # rate at the braking speed sqrt(2 A |Δs|), as a ramped drive's own trapezoid
-        # does (docs/theory.md §7), so the P-controller's tail does not overshoot.
-        # "Remaining" is the angle each wheel still turns along the straight chart
-        # path to the target (its total variation), not the plain difference: a
-        # wheel that must swing out and back would otherwise stall the whole ICR.
-        remaining = np.abs(kin.wrap_axis(angles[1:] - angles[:-1])).sum(axis=0)
-        brake = 2.0 * self.options.braking * A
-        # np.minimum(Om, np.sqrt(brake * remaining)) on floats (NaN stays NaN)
-        cap = [_min_nan(Om, math.sqrt(brake * r)) for r in remaining.tolist()]
-        v_des = np.array([vd0, vd1])
-        implied = np.abs(J1 @ v_des)
-        # Look ahead along the desired velocity too: where J grows along the path
-        # (the ICR passing near a wheel) the speed must come down before the wheel
-        # rate does, since braking takes Omega_max / A_max (about 5 s here). The
-        # look-ahead uses the speed the wheels allow now and stops at the target.
-        # All LOOKAHEAD_STEPS points are evaluated at once.
-        speed = kin.vector_norm(v_des)
-        if speed > 0.0:
-            # min(cap / np.maximum(implied, 1e-300)) on floats, NaN as np.min gives it
-            least = _nanmin(
-                [
-                    c / (m if m != m or m > 1e-300 else 1e-300)
-                    for c, m in zip(cap, implied.tolist(), strict=True)
-                ]
-            )
-            reachable = speed * min(1.0, least)
-            distance = kin.vector_norm(self.target_q - q)
-            h0, h1 = vd0 / speed, vd1 / speed  # the heading, v_des / speed
-            # q + min(k T reachable, distance) heading, on floats
-            qs = []
-            for kT in self._lookahead_T.tolist():
-                ahead = min(kT * reachable, distance)
-                qs.append((q0 + ahead * h0, q1 + ahead * h1))
-            qs = np.array(qs)
-            Jk = np.empty((qs.shape[0], P.shape[0], 2))
-            Jk[:, :, 0], Jk[:, :, 1] = kin.jacobian_batch(*kin.chart_terms_batch(P, qs, chart))
-            implied = np.maximum(implied, np.abs(Jk @ v_des).max(axis=0))
-        ratios = [c / m for c, m in zip(cap, implied.tolist(), strict=True) if m > c]
-        if ratios:  # the wheels whose implied rate exceeds their cap
-            ratio = min(ratios)
-            vd0, vd1 = vd0 * ratio, vd1 * ratio
-        a_des = np.array([g_ka * (vd0 - v0), g_ka * (vd1 - v1)])
+        v_des = v_des * self._speed_ratio(P, q, v_des, angles, J1, A, Om)
+        a_des = self.gains.ka * (v_des - qdot)
         if _inside_polygon(a_des, J, g, J1, J1v, A, Om, T):
             return a_des, False  # what project_to_polygon returns then, without G and h
         TJ1 = T * J1
@@ -763,6 +679,41 @@ class SynchronizedController:
             n2 = 2 * P.shape[0]
             a, _ = project_to_polygon(a_des, G[:n2], h[:n2])
         return a, not feasible
+
+    def _speed_ratio(self, P, q, v_des, angles, J1, A: float, Om: float) -> float:
+        """The factor (at most 1) on the desired ICR velocity ``v_des`` that keeps every
+        wheel's implied rate within its cap, now and along the look-ahead (docs/theory.md §4).
+
+        Asking only for an ICR speed the wheels can reach keeps the field's direction;
+        otherwise the projection trades direction for speed and the ICR leaves the
+        field's path toward a frontier. Each wheel must also be able to stop on its
+        target angle: its implied rate is capped at the braking speed
+        ``sqrt(2 A |Δs|)``, as a ramped drive's own trapezoid does (docs/theory.md §7),
+        so the P-controller's tail does not overshoot. "Remaining" is the angle each
+        wheel still turns along the straight chart path to the target (its total
+        variation, ``angles`` along it), not the plain difference: a wheel that must
+        swing out and back would otherwise stall the whole ICR.
+        """
+        remaining = np.abs(kin.wrap_axis(angles[1:] - angles[:-1])).sum(axis=0)
+        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * remaining))
+        implied = np.abs(J1 @ v_des)
+        # Look ahead along the desired velocity too: where J grows along the path
+        # (the ICR passing near a wheel) the speed must come down before the wheel
+        # rate does, since braking takes Omega_max / A_max (about 5 s here). The
+        # look-ahead uses the speed the wheels allow now and stops at the target.
+        # All LOOKAHEAD_STEPS points are evaluated at once.
+        speed = kin.vector_norm(v_des)
+        if speed > 0.0:
+            least = float(np.min(cap / np.where(implied <= 1e-300, 1e-300, implied)))
+            reachable = speed * min(1.0, least)  # (a NaN least counts as 1)
+            distance = kin.vector_norm(self.target_q - q)
+            ahead = np.minimum(self._lookahead_T * reachable, distance)
+            qs = q + ahead[:, None] * (v_des / speed)  # along the heading
+            Jk = np.empty((qs.shape[0], P.shape[0], 2))
+            Jk[:, :, 0], Jk[:, :, 1] = kin.jacobian_batch(*kin.chart_terms_batch(P, qs, self.chart))
+            implied = np.maximum(implied, np.abs(Jk @ v_des).max(axis=0))
+        over = implied > cap  # the wheels whose implied rate exceeds their cap
+        return float(np.min(cap[over] / implied[over])) if over.any() else 1.0
 
     def _scale_velocity(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """The paper's post-hoc speed scaling (§II-A): exact since eq. 3 is linear."""

@@ -1097,7 +1097,16 @@ def sequence_from_dict(data: Any, source: str, rover: Rover) -> Sequence:
     mode = _mode(d["mode"], src)
     rover_key = _rover_key(d["rover"], src) if "rover" in d else None
 
-    items = _list(d["events"], src, "events", 1, MAX_EVENTS, "events")
+    events = _events(d["events"], src, mode)
+    duration = _duration(d, events, src, rover)
+    _check_periods(events, duration, rover.controller, src, "duration" in d)
+    _check_reachable(events, src, rover, mode)
+    return Sequence(name=name, mode=mode, events=tuple(events), duration=duration, rover=rover_key)
+
+
+def _events(value: Any, src: str, mode: str) -> list[Event]:
+    """The ``events`` list, each event validated, their times strictly increasing."""
+    items = _list(value, src, "events", 1, MAX_EVENTS, "events")
     events: list[Event] = []
     for k, item in enumerate(items):
         ev = _event(item, src, f"events[{k}]", mode)
@@ -1115,7 +1124,12 @@ def sequence_from_dict(data: Any, source: str, rover: Rover) -> Sequence:
                 )
             raise ConfigError(src, f"events[{k}].t", msg)
         events.append(ev)
+    return events
 
+
+def _duration(d: dict, events: list[Event], src: str, rover: Rover) -> float:
+    """The sequence's duration, s: given (after the last event) or the default margin
+    past the last event; at most ``MAX_PERIODS`` control periods of ``rover``."""
     last_t = events[-1].t
     if "duration" in d:
         duration = _number(d["duration"], src, "duration", lo=0.0, hi=MAX_TIME, unit="s")
@@ -1146,10 +1160,7 @@ def sequence_from_dict(data: Any, source: str, rover: Rover) -> Sequence:
             f"{_fmt_num(periods)} periods, more than the bound of {_fmt_num(MAX_PERIODS)}; "
             "shorten the sequence or lower rate_hz",
         )
-
-    _check_periods(events, duration, rover.controller, src, "duration" in d)
-    _check_reachable(events, src, rover, mode)
-    return Sequence(name=name, mode=mode, events=tuple(events), duration=duration, rover=rover_key)
+    return duration
 
 
 def _check_periods(

@@ -820,88 +820,104 @@ def scene_update(
     stamp = time_stamp(t)
     names, pos, ang = _wheels(wheel_names, wheel_positions, steering_angles)
     icr = icr_point(icr_n, icr_max_distance)
-
-    lo, hi = pos.min(axis=0), pos.max(axis=0)
-    cx, cy = 0.5 * (lo + hi)
-    if chassis_size is None:
-        length, width = hi - lo + 2.0 * chassis_margin
-    else:
-        length, width = (float(v) for v in chassis_size)
-    entities = [
-        _entity(
-            stamp,
-            BASE_FRAME,
-            "chassis",
-            {"kind": "chassis"},
-            cubes=[
-                {
-                    "pose": _pose(cx, cy, 2.0 * wheel_radius + 0.5 * chassis_thickness, _IDENTITY),
-                    "size": _vec(length, width, chassis_thickness),
-                    "color": dict(CHASSIS_COLOR),
-                }
-            ],
-        )
+    size = (wheel_radius, chassis_margin, chassis_thickness)
+    entities = [_chassis_entity(stamp, pos, chassis_size, *size)]
+    entities += [
+        _wheel_entity(stamp, name, s, wheel_radius, wheel_width)
+        for name, s in zip(names, ang, strict=True)
     ]
-    for name, s in zip(names, ang, strict=True):
-        entities.append(
-            _entity(
-                stamp,
-                wheel_frame(name),
-                f"wheel/{name}",
-                {"wheel": name, "steering_angle_rad": repr(float(s))},
-                cylinders=[
-                    {
-                        "pose": _pose(0.0, 0.0, wheel_radius, _CYLINDER_ON_Y),
-                        "size": _vec(2.0 * wheel_radius, 2.0 * wheel_radius, wheel_width),
-                        "bottom_scale": 1.0,
-                        "top_scale": 1.0,
-                        "color": dict(WHEEL_COLOR),
-                    }
-                ],
-            )
-        )
-    for name, p, s in zip(names, pos, ang, strict=True):
-        entities.append(
-            _entity(
-                stamp,
-                BASE_FRAME,
-                f"axis/{name}",
-                {"wheel": name},
-                lines=[
-                    {
-                        "type": LINE_STRIP,
-                        "pose": _pose(0.0, 0.0, 0.0, _IDENTITY),
-                        "thickness": float(line_thickness),
-                        "scale_invariant": False,
-                        "points": _axis_segment(p, float(s), icr, axis_length),
-                        "color": dict(AXIS_COLOR),
-                        "colors": [],
-                        "indices": [],
-                    }
-                ],
-            )
-        )
+    entities += [
+        _axis_entity(stamp, name, p, s, icr, axis_length, line_thickness)
+        for name, p, s in zip(names, pos, ang, strict=True)
+    ]
     deletions = []
     if icr is None:
         deletions.append({"timestamp": dict(stamp), "type": DELETE_MATCHING_ID, "id": "icr"})
     else:
-        d = 4.0 * float(line_thickness) + 0.06
-        entities.append(
-            _entity(
-                stamp,
-                BASE_FRAME,
-                "icr",
-                {"x": repr(icr[0]), "y": repr(icr[1])},
-                spheres=[
-                    {
-                        "pose": _pose(icr[0], icr[1], 0.0, _IDENTITY),
-                        "size": _vec(d, d, d),
-                        "color": dict(ICR_COLOR),
-                    }
-                ],
-            )
-        )
+        entities.append(_icr_entity(stamp, icr, line_thickness))
     return {"deletions": deletions, "entities": entities}
+
+
+def _chassis_entity(stamp, pos, chassis_size, wheel_radius, margin, thickness) -> dict:
+    """``scene_update``'s ``chassis`` cube, resting on top of the wheels."""
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    cx, cy = 0.5 * (lo + hi)
+    if chassis_size is None:
+        length, width = hi - lo + 2.0 * margin
+    else:
+        length, width = (float(v) for v in chassis_size)
+    return _entity(
+        stamp,
+        BASE_FRAME,
+        "chassis",
+        {"kind": "chassis"},
+        cubes=[
+            {
+                "pose": _pose(cx, cy, 2.0 * wheel_radius + 0.5 * thickness, _IDENTITY),
+                "size": _vec(length, width, thickness),
+                "color": dict(CHASSIS_COLOR),
+            }
+        ],
+    )
+
+
+def _wheel_entity(stamp, name: str, s, wheel_radius: float, wheel_width: float) -> dict:
+    """``scene_update``'s ``wheel/<name>`` cylinder in the wheel's frame."""
+    return _entity(
+        stamp,
+        wheel_frame(name),
+        f"wheel/{name}",
+        {"wheel": name, "steering_angle_rad": repr(float(s))},
+        cylinders=[
+            {
+                "pose": _pose(0.0, 0.0, wheel_radius, _CYLINDER_ON_Y),
+                "size": _vec(2.0 * wheel_radius, 2.0 * wheel_radius, wheel_width),
+                "bottom_scale": 1.0,
+                "top_scale": 1.0,
+                "color": dict(WHEEL_COLOR),
+            }
+        ],
+    )
+
+
+def _axis_entity(stamp, name: str, p, s, icr, axis_length: float, thickness: float) -> dict:
+    """``scene_update``'s ``axis/<name>`` line: the wheel's rolling axis on the ground."""
+    return _entity(
+        stamp,
+        BASE_FRAME,
+        f"axis/{name}",
+        {"wheel": name},
+        lines=[
+            {
+                "type": LINE_STRIP,
+                "pose": _pose(0.0, 0.0, 0.0, _IDENTITY),
+                "thickness": float(thickness),
+                "scale_invariant": False,
+                "points": _axis_segment(p, float(s), icr, axis_length),
+                "color": dict(AXIS_COLOR),
+                "colors": [],
+                "indices": [],
+            }
+        ],
+    )
+
+
+def _icr_entity(stamp, icr, line_thickness: float) -> dict:
+    """``scene_update``'s ``icr`` sphere on the ground."""
+    d = 4.0 * float(line_thickness) + 0.06
+    return _entity(
+        stamp,
+        BASE_FRAME,
+        "icr",
+        {"x": repr(icr[0]), "y": repr(icr[1])},
+        spheres=[
+            {
+                "pose": _pose(icr[0], icr[1], 0.0, _IDENTITY),
+                "size": _vec(d, d, d),
+                "color": dict(ICR_COLOR),
+            }
+        ],
+    )
 
 
 # --------------------------------------------------------------------------- path

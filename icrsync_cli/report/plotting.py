@@ -229,6 +229,30 @@ def _json(meta: Mapping[str, str], key: str) -> Any:
         return None
 
 
+def _wheels_of(meta: Mapping[str, str], rover: Any, width: int):
+    """Wheel names (from the metadata, else ``W1``...) and positions ((N, 2) m, or None
+    unless every one is known) of a log's rover with ``width`` wheels."""
+    rover_wheels = rover.get("wheels") if isinstance(rover, dict) else None
+    names = _json(meta, "wheels")
+    if not (isinstance(names, list) and len(names) == width):
+        names = None
+        if isinstance(rover_wheels, list) and len(rover_wheels) == width:
+            names = [w.get("name") if isinstance(w, dict) else None for w in rover_wheels]
+    if names is None or any(not isinstance(n, str) for n in names):
+        names = [f"W{i + 1}" for i in range(width)]
+    positions = None
+    if isinstance(rover_wheels, list) and len(rover_wheels) == width:
+        pos = np.array(
+            [
+                [_num(w.get("x")), _num(w.get("y"))] if isinstance(w, dict) else [np.nan] * 2
+                for w in rover_wheels
+            ]
+        )
+        if np.all(np.isfinite(pos)):
+            positions = pos
+    return list(names), positions
+
+
 class _Run:
     """The parts of one log that the figures use."""
 
@@ -260,26 +284,7 @@ class _Run:
             raise PlotError(f"{path}: /steering/actual has no 'angle' arrays")
 
         rover = _json(meta, "rover") or {}
-        rover_wheels = rover.get("wheels") if isinstance(rover, dict) else None
-        names = _json(meta, "wheels")
-        if not (isinstance(names, list) and len(names) == width):
-            names = None
-            if isinstance(rover_wheels, list) and len(rover_wheels) == width:
-                names = [w.get("name") if isinstance(w, dict) else None for w in rover_wheels]
-        if names is None or any(not isinstance(n, str) for n in names):
-            names = [f"W{i + 1}" for i in range(width)]
-        self.wheels: list[str] = list(names)
-
-        self.positions: np.ndarray | None = None
-        if isinstance(rover_wheels, list) and len(rover_wheels) == width:
-            pos = np.array(
-                [
-                    [_num(w.get("x")), _num(w.get("y"))] if isinstance(w, dict) else [np.nan] * 2
-                    for w in rover_wheels
-                ]
-            )
-            if np.all(np.isfinite(pos)):
-                self.positions = pos
+        self.wheels, self.positions = _wheels_of(meta, rover, width)
 
         controller = rover.get("controller") if isinstance(rover, dict) else None
         eps = _num(controller.get("repulsion")) if isinstance(controller, dict) else math.nan
@@ -311,6 +316,11 @@ class _Run:
         self.t_force = _times(forces)
         self.lateral = np.abs(_rows(forces, "lateral", width))
 
+        self._read_events(topics)
+
+    def _read_events(self, topics: Mapping[str, list]) -> None:
+        """Event times, target ICRs and modes: from ``/events``, else the sequence in
+        the metadata, else ``/icr/target``."""
         events = topics.get("/events") or []
         seq_events = self.sequence.get("events")
         seq_events = seq_events if isinstance(seq_events, list) else []
@@ -1027,6 +1037,72 @@ def _bars(
         ax.legend(title="controller", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
 
+def _comparison_keys(cells: list) -> tuple[list[str], list[str]]:
+    """The sequences and the controllers of comparison cells, in first-seen order."""
+    if not cells:
+        raise PlotError("no comparison cells to plot")
+    seqs: list[str] = []
+    ctrls: list[str] = []
+    for i, c in enumerate(cells):
+        if not isinstance(c, Mapping) or "sequence" not in c or "controller" not in c:
+            raise PlotError(f"comparison cell {i} has no 'sequence' or 'controller'")
+        s, k = str(c["sequence"]), str(c["controller"])
+        if s not in seqs:
+            seqs.append(s)
+        if k not in ctrls:
+            ctrls.append(k)
+    return seqs, ctrls
+
+
+def _comparison_figures(Figure, width, seqs, ctrls, collect, has_pct, save) -> None:
+    """``plot_comparison``'s three figures: RMSE, lateral force, drive effort."""
+    fig = Figure(figsize=(1.5 * width + 1.5, 4.5), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    for ax, key, what in ((ax1, "rmse_mean_deg", "mean"), (ax2, "rmse_max_deg", "max")):
+        _bars(
+            ax,
+            seqs,
+            ctrls,
+            collect(key),
+            "steering RMSE (deg)",
+            f"{what} RMSE",
+            legend=ax is ax2,
+            spreads=collect(f"{key}_spread"),
+        )
+    fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
+    save(fig, "compare_rmse")
+
+    fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
+    _bars(
+        fig.add_subplot(),
+        seqs,
+        ctrls,
+        collect("lateral_force_mean_n"),
+        "mean |lateral force| (N), contact model",
+        "Mean lateral wheel force, contact model (modelled, not measured)",
+        spreads=collect("lateral_force_mean_n_spread"),
+    )
+    save(fig, "compare_lateral_force")
+
+    fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
+    _bars(
+        fig.add_subplot(),
+        seqs,
+        ctrls,
+        collect("drive_effort"),
+        "drive effort (N·s), contact model",
+        "Drive effort ∫Σ(|F_long| + rolling resistance) dt, contact model (modelled)"
+        + (
+            "\nlabels: N·s (% of the largest in its sequence, cf. paper Table III)"
+            if has_pct
+            else ""
+        ),
+        spreads=collect("drive_effort_spread"),
+        percent=collect("drive_effort_pct_of_max") if has_pct else None,
+    )
+    save(fig, "compare_drive_effort")
+
+
 def plot_comparison(
     cells: Sequence[Mapping[str, Any]],
     out_dir: Path,
@@ -1064,18 +1140,7 @@ def plot_comparison(
     """
     fmt = _check_format(fmt)
     cells = list(cells)
-    if not cells:
-        raise PlotError("no comparison cells to plot")
-    seqs: list[str] = []
-    ctrls: list[str] = []
-    for i, c in enumerate(cells):
-        if not isinstance(c, Mapping) or "sequence" not in c or "controller" not in c:
-            raise PlotError(f"comparison cell {i} has no 'sequence' or 'controller'")
-        s, k = str(c["sequence"]), str(c["controller"])
-        if s not in seqs:
-            seqs.append(s)
-        if k not in ctrls:
-            ctrls.append(k)
+    seqs, ctrls = _comparison_keys(cells)
 
     def collect(key: str) -> dict:
         out: dict[tuple[str, str], list[float]] = {}
@@ -1090,56 +1155,12 @@ def plot_comparison(
     out_dir = _make_dir(out_dir)
     width = max(6.0, 2.0 + 1.2 * len(seqs) * max(1, len(ctrls)) * 0.6)
     written = []
+
+    def save(fig, name: str) -> None:
+        written.append(_save(fig, out_dir, name, fmt, dpi))
+        if progress is not None:
+            progress(written[-1])
+
     with matplotlib.rc_context(_rc()):
-        fig = Figure(figsize=(1.5 * width + 1.5, 4.5), layout="constrained")
-        ax1, ax2 = fig.subplots(1, 2)
-        for ax, key, what in ((ax1, "rmse_mean_deg", "mean"), (ax2, "rmse_max_deg", "max")):
-            _bars(
-                ax,
-                seqs,
-                ctrls,
-                collect(key),
-                "steering RMSE (deg)",
-                f"{what} RMSE",
-                legend=ax is ax2,
-                spreads=collect(f"{key}_spread"),
-            )
-        fig.suptitle("Steering synchronization error by sequence and controller", fontsize=12)
-        written.append(_save(fig, out_dir, "compare_rmse", fmt, dpi))
-        if progress is not None:
-            progress(written[-1])
-
-        fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
-        _bars(
-            fig.add_subplot(),
-            seqs,
-            ctrls,
-            collect("lateral_force_mean_n"),
-            "mean |lateral force| (N), contact model",
-            "Mean lateral wheel force, contact model (modelled, not measured)",
-            spreads=collect("lateral_force_mean_n_spread"),
-        )
-        written.append(_save(fig, out_dir, "compare_lateral_force", fmt, dpi))
-        if progress is not None:
-            progress(written[-1])
-
-        fig = Figure(figsize=(width + 2.0, 4.5), layout="constrained")
-        _bars(
-            fig.add_subplot(),
-            seqs,
-            ctrls,
-            collect("drive_effort"),
-            "drive effort (N·s), contact model",
-            "Drive effort ∫Σ(|F_long| + rolling resistance) dt, contact model (modelled)"
-            + (
-                "\nlabels: N·s (% of the largest in its sequence, cf. paper Table III)"
-                if has_pct
-                else ""
-            ),
-            spreads=collect("drive_effort_spread"),
-            percent=collect("drive_effort_pct_of_max") if has_pct else None,
-        )
-        written.append(_save(fig, out_dir, "compare_drive_effort", fmt, dpi))
-        if progress is not None:
-            progress(written[-1])
+        _comparison_figures(Figure, width, seqs, ctrls, collect, has_pct, save)
     return written
