@@ -26,8 +26,6 @@ CHARTS = (CARTESIAN, UNISPHERE)
 
 HALF_PI = 0.5 * math.pi
 
-_EYE3 = np.eye(3)
-
 
 def chart_for_mode(mode: str) -> str:
     """Return the planning chart of a driving mode (docs/theory.md §2)."""
@@ -574,18 +572,24 @@ def jacobian_and_second_order(
     J = np.empty((U.shape[0], 2))
     J[:, 0] = J0
     J[:, 1] = J1
+    # (The unisphere rates and curvatures stay matrix products: the closed loop through
+    # the EKF amplifies any change of their rounding into visible changes of the runs.)
     if grad is None:  # cartesian: U̇ = v0, Ẇ = v1
         Udot, Wdot = v0, v1
     else:
+        v = np.array([v0, v1])
         dU0, dU1, dW0, dW1 = grad
-        Udot, Wdot = dU0 * v0 + dU1 * v1, dW0 * v0 + dW1 * v1
+        Udot, Wdot = np.stack([dU0, dU1], axis=-1) @ v, np.stack([dW0, dW1], axis=-1) @ v
     r2 = U * U + W * W
     g = -2.0 * (U * Wdot - W * Udot) * (U * Udot + W * Wdot) / (r2 * r2)
     if hess is None:  # cartesian: no curvature terms
         return J, g
+    N = U.shape[0]
     hU00, hU01, hU11, hW00, hW01, hW11 = hess
-    vhU = hU00 * (v0 * v0) + 2.0 * hU01 * (v0 * v1) + hU11 * (v1 * v1)
-    vhW = hW00 * (v0 * v0) + 2.0 * hW01 * (v0 * v1) + hW11 * (v1 * v1)
+    hU = np.stack([hU00, hU01, hU01, hU11], axis=-1).reshape(N, 2, 2)
+    hW = np.stack([hW00, hW01, hW01, hW11], axis=-1).reshape(N, 2, 2)
+    vhU = np.einsum("a,iab,b->i", v, hU, v)
+    vhW = np.einsum("a,iab,b->i", v, hW, v)
     return J, g + (U * vhW - W * vhU) / r2
 
 
@@ -1024,18 +1028,19 @@ def _fit(
     nx, ny, nz = (float(c) for c in n)
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
     nx, ny, nz = nx / norm, ny / norm, nz / norm
-    # Z is linear in n: Z(n) = n · (Z(e_x), Z(e_y), Z(e_z)), one product per trial.
-    basis = axis_z(positions, _EYE3)  # (3, N)
-    Z = np.array([nx, ny, nz]) @ basis
+    Z = axis_z(positions, np.array([nx, ny, nz]))
     r = _wrapped_residual(Z, angles)
     cost = float(r @ r)
     mu = 1e-6
     for _ in range(iterations):
         e1, e2 = (tuple(map(float, e)) for e in tangent_basis(nx, ny, nz))
         (e1x, e1y, e1z), (e2x, e2y, e2z) = e1, e2
-        A = ((np.array([e1, e2]) @ basis) / Z).imag  # ∂s/∂n · [e1, e2], (2, N)
-        (h00, h01), (_, h11) = (A @ A.T).tolist()
-        g0, g1 = (A @ r).tolist()
+        # A = ∂s/∂n · [e1, e2], shape (N, 2), C order: the products below round as the
+        # EKF's initialization has always rounded them (the loop amplifies any change).
+        dZ = np.ascontiguousarray(axis_z(positions, np.array([e1, e2])).T)
+        A = (dZ / Z[:, None]).imag
+        (h00, h01), (_, h11) = (A.T @ A).tolist()
+        g0, g1 = (A.T @ r).tolist()
         trace = h00 + h11 + 1e-12
         improved = False
         for _ in range(8):
@@ -1050,7 +1055,7 @@ def _fit(
             cz = nz + e1z * s0 + e2z * s1
             norm = math.sqrt(cx * cx + cy * cy + cz * cz)
             cx, cy, cz = cx / norm, cy / norm, cz / norm
-            Zc = np.array([cx, cy, cz]) @ basis
+            Zc = axis_z(positions, np.array([cx, cy, cz]))
             rc = _wrapped_residual(Zc, angles)
             cc = float(rc @ rc)
             if cc <= cost:

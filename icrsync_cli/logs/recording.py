@@ -4,11 +4,12 @@ This is the edge between the pure core (``simulation.StepRecord``) and the MCAP 
 (``logio.LogWriter``). The topic and field names are the log contract documented in
 the README; other tools read logs by them.
 
-About 20 messages a period are logged. When the sink is a ``LogWriter``'s ``write``,
-the recorders build each frequent message's JSON text directly and hand it to
-``LogWriter.write_encoded``: the same bytes that ``logio.encode_message`` makes of
-the message dict (keys in the same order, floats as ``repr``, non-finite numbers as
-``null``), in a fraction of the time. Any other sink gets the dicts.
+About 20 messages a period are logged. ``MessageRecorder`` builds each period's
+messages once, as dicts in the order of their schema (``contract.SCHEMAS``). When the
+sink is a ``LogWriter``'s ``write`` they go to ``LogWriter.write_encoded`` through the
+contract's serializer (``contract.encode``: the bytes ``logio.encode_message`` would
+make, in a fraction of the time); any other sink gets the dicts. The Foxglove
+channels, whose schemas are Foxglove's, keep their own templates below.
 """
 
 from __future__ import annotations
@@ -25,15 +26,11 @@ from .. import __version__
 from ..core import kinematics as kin
 from ..core.model import Plant, Rover, Sequence
 from ..core.simulation import StepRecord
-from . import foxglove
+from . import contract, foxglove
 
 
 def _xy(n: np.ndarray) -> tuple[float | None, float | None]:
     return kin.n_to_xy(n)
-
-
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
 
 
 def _icr_fields(n: np.ndarray) -> dict:
@@ -182,7 +179,6 @@ def _vec(a: np.ndarray) -> list:
 # ---------------------------------------------------------------------------
 
 _float_repr = float.__repr__
-_JSON_BOOL = {True: "true", False: "false"}
 
 
 def _encoded_writer(write: Callable) -> Callable[[str, float, bytes], None] | None:
@@ -195,27 +191,6 @@ def _encoded_writer(write: Callable) -> Callable[[str, float, bytes], None] | No
     if encoded is not None and getattr(owner, "write", None) == write:
         return encoded
     return None
-
-
-def _jnum(x: float) -> str:
-    """A float (or None) as JSON; non-finite as ``null``."""
-    if x is None or not math.isfinite(x):
-        return "null"
-    return _float_repr(x)
-
-
-def _jfloats(values: list[float]) -> str:
-    """A list of floats as JSON; non-finite entries as ``null``."""
-    text = ",".join(map(_float_repr, values))
-    if "n" in text:  # "nan" or "inf": finite reprs have no letter n
-        text = ",".join(_jnum(v) for v in values)
-    return "[" + text + "]"
-
-
-def _jicr(n: np.ndarray) -> str:
-    """``_icr_fields(n)`` as JSON members: ``"x":..,"y":..,"n":[..]``."""
-    x, y = _xy(n)
-    return f'"x":{_jnum(x)},"y":{_jnum(y)},"n":{_jfloats(kin.canonical_n(n).tolist())}'
 
 
 class MessageRecorder:
@@ -245,172 +220,82 @@ class MessageRecorder:
         self.names = list(names)
         self.extra = extra or []
         self._encoded = _encoded_writer(write)
-        self._target: tuple[np.ndarray, str] | None = None  # last /icr/target members
+        self._target: tuple[np.ndarray, dict] | None = None  # last /icr/target fields
 
     def __call__(self, rec: StepRecord) -> None:
-        if self._encoded is None:
-            self._write_dicts(rec)
-        else:
-            self._write_encoded(rec)
+        raw = self._encoded
+        for topic, t, msg in self._messages(rec):
+            if raw is None:
+                self.write(topic, t, msg)
+            else:
+                raw(topic, t, contract.encode(topic, msg))
         for produce in self.extra:
             produce(rec, self.write)
 
-    def _write_encoded(self, rec: StepRecord) -> None:
-        """The messages of ``_write_dicts`` as JSON text (see the module docstring)."""
-        w = self.write
-        raw = self._encoded
+    def _messages(self, rec: StepRecord) -> list[tuple[str, float, dict]]:
+        """Every contract message of one period: ``(topic, time, message)``."""
         t, te = rec.t, rec.t_end
-        self._events(rec, w)
-        jt = '{"t":' + _jnum(t)
-        jte = '{"t":' + _jnum(te)
-        angle, rate = _jfloats(rec.measured_angle.tolist()), _jfloats(rec.measured_rate.tolist())
-        raw("/steering/measured", t, f'{jt},"angle":{angle},"rate":{rate}}}'.encode())
-        rate, angle = _jfloats(rec.command_rate.tolist()), _jfloats(rec.command_angle.tolist())
-        raw("/steering/command", t, f'{jt},"rate":{rate},"angle":{angle}}}'.encode())
-        target = self._target
-        if target is None or target[0] is not rec.target_n:
-            target = self._target = (rec.target_n, _jicr(rec.target_n))
-        raw("/icr/target", t, f"{jt},{target[1]}}}".encode())
-        raw("/drive/command", t, f'{jt},"speed":{_jfloats(rec.drive_speed.tolist())}}}'.encode())
-        active = ",".join([_JSON_BOOL[a] for a in rec.active.tolist()])
-        raw("/wheels/active", t, f'{jt},"active":[{active}]}}'.encode())
-        saturated, infeasible = _JSON_BOOL[bool(rec.saturated)], _JSON_BOOL[bool(rec.infeasible)]
-        held = _JSON_BOOL[bool(rec.status)]
-        raw(
-            "/controller/status",
-            t,
+        out = [
             (
-                f'{jt},"saturated":{saturated},"infeasible":{infeasible},"route":"{rec.route}",'
-                f'"held":{held},"reason":{json.dumps(rec.status)}}}'
-            ).encode(),
-        )
-        angle, rate = _jfloats(rec.actual_angle.tolist()), _jfloats(rec.actual_rate.tolist())
-        raw("/steering/actual", te, f'{jte},"angle":{angle},"rate":{rate}}}'.encode())
-        if rec.plan is not None:
-            p = rec.plan
-            raw(
-                "/icr/plan",
-                te,
-                (
-                    f'{jte},{_jicr(p.n)},"chart":{json.dumps(p.chart)},'
-                    f'"q":{_jfloats(p.q.tolist())},"qdot":{_jfloats(p.qdot.tolist())}}}'
-                ).encode(),
-            )
-        if rec.estimate is not None:
-            e = rec.estimate
-            cov = ",".join([_jfloats(row) for row in rec.estimate_cov.tolist()])
-            raw(
-                "/icr/estimate",
-                t,
-                (
-                    f'{jt},{_jicr(e.n)},"chart":{json.dumps(e.chart)},'
-                    f'"q":{_jfloats(e.q.tolist())},"qdot":{_jfloats(e.qdot.tolist())},'
-                    f'"cov":[{cov}]}}'
-                ).encode(),
-            )
-        for wheel, reason in rec.detections:
-            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
-        for wheel, _ in rec.reactivations:
-            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": "reactivated"})
-        n = _jfloats(kin.canonical_n(rec.fit_n).tolist())
-        raw("/sync", te, f'{jte},"n":{n},"rmse":{_jnum(rec.rmse)}}}'.encode())
-        lateral, longitudinal = _jfloats(rec.lateral.tolist()), _jfloats(rec.longitudinal.tolist())
-        raw(
-            "/contact/forces",
-            te,
-            f'{jte},"lateral":{lateral},"longitudinal":{longitudinal}}}'.encode(),
-        )
-        vx, vy, wz = (_jnum(v) for v in rec.twist.tolist())
-        raw("/rover/twist", te, f'{jte},"vx":{vx},"vy":{vy},"wz":{wz}}}'.encode())
-        x, y, yaw = (_jnum(v) for v in rec.pose.tolist())
-        raw("/rover/pose", te, f'{jte},"x":{x},"y":{y},"yaw":{yaw}}}'.encode())
-
-    def _events(self, rec: StepRecord, w: Callable) -> None:
-        for index in rec.events:
-            ev = self.sequence.events[index]
-            n = kin.icr_to_n(ev.icr)
-            w(
                 "/events",
-                ev.t,
-                {"t": ev.t, **_icr_fields(n), "speed": ev.speed, "mode": self.sequence.mode},
+                self.sequence.events[i].t,
+                {
+                    "t": self.sequence.events[i].t,
+                    **_icr_fields(kin.icr_to_n(self.sequence.events[i].icr)),
+                    "speed": self.sequence.events[i].speed,
+                    "mode": self.sequence.mode,
+                },
             )
-
-    def _write_dicts(self, rec: StepRecord) -> None:
-        """Every message of one period, as dicts through ``write``."""
-        w = self.write
-        t, te = rec.t, rec.t_end
-        self._events(rec, w)
-        w(
-            "/steering/measured",
-            t,
-            {"t": t, "angle": _vec(rec.measured_angle), "rate": _vec(rec.measured_rate)},
-        )
-        w(
-            "/steering/command",
-            t,
-            {"t": t, "rate": _vec(rec.command_rate), "angle": _vec(rec.command_angle)},
-        )
-        w("/icr/target", t, {"t": t, **_icr_fields(rec.target_n)})
-        w("/drive/command", t, {"t": t, "speed": _vec(rec.drive_speed)})
-        w("/wheels/active", t, {"t": t, "active": rec.active.tolist()})
-        w(
-            "/controller/status",
-            t,
-            {
-                "t": t,
-                "saturated": rec.saturated,
-                "infeasible": rec.infeasible,
-                "route": rec.route,
-                "held": bool(rec.status),
-                "reason": rec.status,
-            },
-        )
-        w(
-            "/steering/actual",
-            te,
-            {"t": te, "angle": _vec(rec.actual_angle), "rate": _vec(rec.actual_rate)},
-        )
+            for i in rec.events
+        ]
+        angle, rate = _vec(rec.measured_angle), _vec(rec.measured_rate)
+        out.append(("/steering/measured", t, {"t": t, "angle": angle, "rate": rate}))
+        rate, angle = _vec(rec.command_rate), _vec(rec.command_angle)
+        out.append(("/steering/command", t, {"t": t, "rate": rate, "angle": angle}))
+        out.append(("/icr/target", t, {"t": t, **self._target_fields(rec.target_n)}))
+        out.append(("/drive/command", t, {"t": t, "speed": _vec(rec.drive_speed)}))
+        out.append(("/wheels/active", t, {"t": t, "active": rec.active.tolist()}))
+        status = {
+            "t": t,
+            "saturated": bool(rec.saturated),
+            "infeasible": bool(rec.infeasible),
+            "route": rec.route,
+            "held": bool(rec.status),
+            "reason": rec.status,
+        }
+        out.append(("/controller/status", t, status))
+        angle, rate = _vec(rec.actual_angle), _vec(rec.actual_rate)
+        out.append(("/steering/actual", te, {"t": te, "angle": angle, "rate": rate}))
         if rec.plan is not None:
             p = rec.plan
-            w(
-                "/icr/plan",
-                te,
-                {
-                    "t": te,
-                    **_icr_fields(p.n),
-                    "chart": p.chart,
-                    "q": _vec(p.q),
-                    "qdot": _vec(p.qdot),
-                },
-            )
+            plan = {"t": te, **_icr_fields(p.n), "chart": p.chart, "q": _vec(p.q)}
+            out.append(("/icr/plan", te, {**plan, "qdot": _vec(p.qdot)}))
         if rec.estimate is not None:
             e = rec.estimate
-            w(
-                "/icr/estimate",
-                t,
-                {
-                    "t": t,
-                    **_icr_fields(e.n),
-                    "chart": e.chart,
-                    "q": _vec(e.q),
-                    "qdot": _vec(e.qdot),
-                    "cov": _vec(rec.estimate_cov),
-                },
-            )
+            estimate = {"t": t, **_icr_fields(e.n), "chart": e.chart, "q": _vec(e.q)}
+            estimate.update(qdot=_vec(e.qdot), cov=_vec(rec.estimate_cov))
+            out.append(("/icr/estimate", t, estimate))
         for wheel, reason in rec.detections:
-            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason})
+            out.append(("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": reason}))
         for wheel, _ in rec.reactivations:
-            w("/faults", t, {"t": t, "wheel": self.names[wheel], "reason": "reactivated"})
-        w("/sync", te, {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse})
-        w(
-            "/contact/forces",
-            te,
-            {"t": te, "lateral": _vec(rec.lateral), "longitudinal": _vec(rec.longitudinal)},
-        )
+            fault = {"t": t, "wheel": self.names[wheel], "reason": "reactivated"}
+            out.append(("/faults", t, fault))
+        sync = {"t": te, "n": kin.canonical_n(rec.fit_n).tolist(), "rmse": rec.rmse}
+        out.append(("/sync", te, sync))
+        lateral, longitudinal = _vec(rec.lateral), _vec(rec.longitudinal)
+        forces = {"t": te, "lateral": lateral, "longitudinal": longitudinal}
+        out.append(("/contact/forces", te, forces))
         vx, vy, wz = rec.twist.tolist()
-        w("/rover/twist", te, {"t": te, "vx": vx, "vy": vy, "wz": wz})
+        out.append(("/rover/twist", te, {"t": te, "vx": vx, "vy": vy, "wz": wz}))
         x, y, yaw = rec.pose.tolist()
-        w("/rover/pose", te, {"t": te, "x": x, "y": y, "yaw": yaw})
+        out.append(("/rover/pose", te, {"t": te, "x": x, "y": y, "yaw": yaw}))
+        return out
+
+    def _target_fields(self, n: np.ndarray) -> dict:
+        """``_icr_fields`` of the target, computed again only when the target changes."""
+        if self._target is None or self._target[0] is not n:
+            self._target = (n, _icr_fields(n))
+        return self._target[1]
 
 
 class FoxgloveChannels:
