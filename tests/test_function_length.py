@@ -14,13 +14,9 @@ PACKAGE = Path(__file__).resolve().parent.parent / "icrsync_cli"
 
 MAX_LINES = 80
 
-#: (file below icrsync_cli, qualified name): functions still over MAX_LINES. The time-
-#: optimal planner's modules (issue #11/#16, being brought under the limit by their owner).
-ALLOWED = {
-    ("core/to_plan.py", "plan_transition"),
-    ("core/to_search.py", "optimise_path"),
-    ("core/to_timing.py", "time_optimal_profile"),
-}
+#: (file below icrsync_cli, qualified name): functions still over MAX_LINES, for their
+#: owner to split (the time-optimal planner's, issue #11/#16).
+ALLOWED = {("core/to_timing.py", "time_optimal_profile")}
 
 
 def _functions(tree: ast.AST, prefix: str = ""):
