@@ -784,11 +784,6 @@ class FaultDetector:
         )
         self._agree = chi2_quantile(1.0 - rejoin, window)
 
-    @property
-    def buffer(self) -> np.ndarray:
-        """The detection window, (window, N): ``r² / S`` per period and wheel, NaN if missing."""
-        return self._flag.copy()
-
     def update(self, residual: np.ndarray, variance: np.ndarray, active: np.ndarray) -> int | None:
         """Add one period's prior angle innovations; return a wheel to deactivate or None.
 
@@ -824,6 +819,11 @@ class FaultDetector:
         self._flag[:] = np.nan
         self.k = 0
         return worst
+
+    @property
+    def buffer(self) -> np.ndarray:
+        """The detection window, (window, N): ``r² / S`` per period and wheel, NaN if missing."""
+        return self._flag.copy()
 
     def agreeing(self) -> np.ndarray:
         """Deactivated wheels whose last ``window`` samples agree with the prediction, (N,) bool."""

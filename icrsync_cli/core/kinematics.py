@@ -26,6 +26,8 @@ CHARTS = (CARTESIAN, UNISPHERE)
 
 HALF_PI = 0.5 * math.pi
 
+_E_Z = np.array([0.0, 0.0, 1.0])
+
 
 def chart_for_mode(mode: str) -> str:
     """Return the planning chart of a driving mode (docs/theory.md §2)."""
@@ -1028,16 +1030,19 @@ def _fit(
     nx, ny, nz = (float(c) for c in n)
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
     nx, ny, nz = nx / norm, ny / norm, nz / norm
-    Z = axis_z(positions, np.array([nx, ny, nz]))
+    # Z is linear in n: Z(n) = (n_y - i n_x) + n_z Z(e_z), where Z(e_z) carries the
+    # wheel positions; so a trial costs one product (and rounds as it always has:
+    # the closed loop through the EKF, initialized by this fit, amplifies any change).
+    zz = axis_z(positions, _E_Z)
+    Z = complex(ny, -nx) + nz * zz
     r = _wrapped_residual(Z, angles)
     cost = float(r @ r)
     mu = 1e-6
     for _ in range(iterations):
         e1, e2 = (tuple(map(float, e)) for e in tangent_basis(nx, ny, nz))
         (e1x, e1y, e1z), (e2x, e2y, e2z) = e1, e2
-        # A = ∂s/∂n · [e1, e2], shape (N, 2), C order: the products below round as the
-        # EKF's initialization has always rounded them (the loop amplifies any change).
-        dZ = np.ascontiguousarray(axis_z(positions, np.array([e1, e2])).T)
+        # A = ∂s/∂n · [e1, e2], shape (N, 2)
+        dZ = np.array([complex(e1y, -e1x), complex(e2y, -e2x)]) + zz[:, None] * np.array([e1z, e2z])
         A = (dZ / Z[:, None]).imag
         (h00, h01), (_, h11) = (A.T @ A).tolist()
         g0, g1 = (A.T @ r).tolist()
@@ -1055,7 +1060,7 @@ def _fit(
             cz = nz + e1z * s0 + e2z * s1
             norm = math.sqrt(cx * cx + cy * cy + cz * cz)
             cx, cy, cz = cx / norm, cy / norm, cz / norm
-            Zc = axis_z(positions, np.array([cx, cy, cz]))
+            Zc = complex(cy, -cx) + cz * zz
             rc = _wrapped_residual(Zc, angles)
             cc = float(rc @ rc)
             if cc <= cost:
