@@ -59,6 +59,8 @@ def _reachable(T, d, v0, om, acc, band, eps, slack):
     band=st.sampled_from([0.0, math.radians(0.5), 0.05]),
     eps_frac=st.sampled_from([0.0, 0.03, 0.2]),
 )
+# A subnormal distance: A d underflows to 0, which once gave t = 0 off the target.
+@example(d=5e-324, v_frac=0.0, om=0.5, acc=0.25, band=0.0, eps_frac=0.0)
 def test_closed_form_matches_a_time_optimal_lp(d, v_frac, om, acc, band, eps_frac):
     """Feasible on the grid 1% above the closed form (widened by the grid's
     resolution): the bound is that tight. Not feasible 1% below it, exactly: no

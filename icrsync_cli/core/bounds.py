@@ -29,12 +29,18 @@ def _reach(p, u0, uf, om, acc):
     time is at least ``|u0 - uf| / A`` (no speed change is faster), which also holds
     where ``u0²`` underflows (speeds below about 1e-154): the time stays ``>= 0``.
     """
-    ap = np.maximum(acc * p, 0.0)
-    peak = np.hypot(np.sqrt(ap), np.hypot(u0, uf) / math.sqrt(2.0))
+    p = np.maximum(p, 0.0)
+    ap = acc * p
+    # sqrt(A) sqrt(p), not sqrt(A p): A p underflows to 0 for a subnormal p (5e-324
+    # rad), which would make a wheel that is not at its target take no time.
+    peak = np.hypot(np.sqrt(acc) * np.sqrt(p), np.hypot(u0, uf) / math.sqrt(2.0))
     peak = np.maximum(peak, np.maximum(u0, uf))
     tiny = np.finfo(float).tiny
-    rise = (ap + 0.5 * (uf - u0) * (uf + u0)) / np.maximum(peak + u0, tiny)
-    fall = (ap + 0.5 * (u0 - uf) * (u0 + uf)) / np.maximum(peak + uf, tiny)
+    # Each ramp two ways, both exact in exact arithmetic: the quotient keeps its
+    # digits when p is tiny beside u0 (no cancellation), the difference when A p
+    # underflows; the larger is the better-rounded one.
+    rise = np.maximum((ap + 0.5 * (uf - u0) * (uf + u0)) / np.maximum(peak + u0, tiny), peak - u0)
+    fall = np.maximum((ap + 0.5 * (u0 - uf) * (u0 + uf)) / np.maximum(peak + uf, tiny), peak - uf)
     triangle = np.maximum(rise + fall, np.abs(u0 - uf)) / acc
     cruise = p - (2.0 * om * om - u0 * u0 - uf * uf) / (2.0 * acc)
     trapezoid = (2.0 * om - u0 - uf) / acc + cruise / om
