@@ -52,10 +52,7 @@ OTHER_PLANTS = {
 #: free); README "How sm and to cope" lists them. Not diagnosed.
 KNOWN_MISSES = {
     ("sm", "eight_wheel", "slow_pair_lag", "ackermann"): "final error 1.01°",
-    ("to", "four_wheel", "mixed", "point_turn"): "mean RMSE 0.27°, peak 2.16°",
-    ("to", "four_wheel", "mixed", "ackermann"): "peak 0.59° (mean 0.023°)",
     ("to", "four_wheel", "delay_backlash", "point_turn"): "peak 0.51° (mean 0.016°)",
-    ("to", "eight_wheel", "slow_pair_lag", "point_turn"): "peak 0.63°",
 }
 OTHER_CASES = [
     (c, r, p, q)

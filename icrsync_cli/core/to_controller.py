@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import ramp_command
+from .actuators import ramp_command, tracking_command
 from .control_types import ChartState, Command, Measurement, Target
 from .controllers import (
     catch_up_command,
@@ -34,6 +34,7 @@ from .controllers import (
 )
 from .estimation import DriveObserver
 from .model import Rover, SteeringLimits
+from .to_margins import MarginAdapter
 from .to_options import TOOptions
 from .to_plan import Plan, hold_plan, plan_transition
 from .to_search import brake_leg
@@ -154,6 +155,7 @@ class TimeOptimalController:
         self._since_drift = math.inf
         self.route = kin.ROUTE_NEAREST
         self._offset = (np.zeros(2), np.zeros(2))
+        self.margins = MarginAdapter(self.options, rover.n_wheels, self.T)
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -192,6 +194,7 @@ class TimeOptimalController:
         self._commanded = q
         self._sent = self.state
         self.plans = []
+        self.margins = MarginAdapter(self.options, self.rover.n_wheels, self.T)
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -213,6 +216,8 @@ class TimeOptimalController:
                 self._pending = True
         estimate, self.estimate = self.estimate, None
         self._since_drift += self.T
+        if self._tracking_lags(estimate, angle_now):
+            self._pending = True
         if self._pending:
             # A new target replans from the plan the drives are executing, which is
             # ramp-consistent; the estimate takes over only when it has drifted from
@@ -234,13 +239,14 @@ class TimeOptimalController:
             J = kin.jacobian(self.positions[self.active], q, self.chart)
             if np.isfinite(J).all():
                 self._offset = offset_step(
-                    self._offset, deviation, J, self.limits, self.options, self.rover, self.T
+                    self._offset, deviation, J, self.limits, self._options, self.rover, self.T
                 )
             q, qdot = q + self._offset[0], qdot + self._offset[1]
-        self._commanded = q
+        sent_before, self._commanded = self._sent, q
         self._sent = ChartState(self.chart, q, qdot)
         planned = kin.planned_angles(self.positions, q, self.chart, angle_now, self.limits)
-        rate = ramp_command(planned - angle_now, self.observer.profile_rate, self.limits, self.T)
+        self.margins.sent(planned)
+        rate = self._speed_command(planned - angle_now, sent_before, self._sent)
         all_active = bool(self.active.all())
         if not all_active:
             # A deactivated wheel keeps following the plan, so that one which recovers
@@ -287,6 +293,41 @@ class TimeOptimalController:
         )
 
     # -- internals ---------------------------------------------------------
+    @property
+    def _options(self) -> TOOptions:
+        """The options with the margins in force (:mod:`.to_margins`)."""
+        return self.margins.planning_options()
+
+    def _tracking_lags(self, estimate: ChartState | None, angle_now: np.ndarray) -> bool:
+        """Fold this period's tracking error into the margins; True when they grew."""
+        now = (
+            angle_now
+            if estimate is None
+            else kin.steering_angles(self.positions, estimate.q, self.chart)
+        )
+        return self.margins.observe(now, self.active)
+
+    def _speed_command(self, delta: np.ndarray, start: ChartState, end: ChartState):
+        """Speed commands (N,) rad/s covering ``delta`` (N,) rad this period.
+
+        While the plant tracks as modelled: eq. 9 blended with the plan's rates at
+        the period's ``start`` and ``end`` (``actuators.tracking_command``, no
+        period-2 ring, docs/theory.md §6). Once the margins have grown (the plant
+        lags), eq. 9 alone, which lands on the planned angle every period.
+        """
+        omega_n = self.observer.profile_rate
+        if self.margins.adapted:
+            return ramp_command(delta, omega_n, self.limits, self.T)
+        P = self.positions
+        return tracking_command(
+            delta,
+            omega_n,
+            kin.jacobian(P, start.q, self.chart) @ start.qdot,
+            kin.jacobian(P, end.q, self.chart) @ end.qdot,
+            self.limits,
+            self.T,
+        )
+
     def _drifted(self, estimate: ChartState) -> bool:
         P = self.positions
         s_est = kin.steering_angles(P, estimate.q, self.chart)
@@ -335,9 +376,10 @@ class TimeOptimalController:
             return
         if self.route == kin.ROUTE_HOLD:
             # Every way to the target crosses a frontier: come to rest instead.
-            jump_tol = self.options.accel_margin * self.limits.max_accel * self.T
+            options = self._options
+            jump_tol = options.accel_margin * self.limits.max_accel * self.T
             brake, _ = brake_leg(
-                P, self.limits, self.chart, q0, qdot0, self.options, jump_tol, reference
+                P, self.limits, self.chart, q0, qdot0, options, jump_tol, reference
             )
             self.plan = (
                 Plan(self.chart, (brake,), "brake", brake.path.end)
@@ -346,7 +388,14 @@ class TimeOptimalController:
             )
         else:
             self.plan = plan_transition(
-                P, self.limits, self.chart, q0, qdot0, q1, self.options, self.T, reference
+                P, self.limits, self.chart, q0, qdot0, q1, self._options, self.T, reference
             )
+            if not self.plan.feasible and self.margins.adapted:
+                # The motion in progress rides the small margins it was planned with,
+                # so the safe ones may not continue it: keep the small ones until rest.
+                small = plan_transition(
+                    P, self.limits, self.chart, q0, qdot0, q1, self.options, self.T, reference
+                )
+                self.plan = small if small.feasible else self.plan
         self.plans.append(self.plan)
         self._clock = 0.0

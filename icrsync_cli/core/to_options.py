@@ -6,7 +6,7 @@ The planner (:mod:`.to_plan`) and the controller (:mod:`.to_controller`) share t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from . import kinematics as kin
 from .model import SteeringLimits
@@ -19,12 +19,24 @@ class TOOptions:
     Attributes
     ----------
     rate_margin : float
-        Fraction of ``Omega_max`` held in reserve by the plan.
+        Fraction of ``Omega_max`` held in reserve by the plan while the measured
+        tracking error stays small (:mod:`.to_margins`).
     accel_margin : float
-        Fraction of ``A_max`` held in reserve by the plan. Eq. 9 tracks a planned
-        angle with a ramp-then-hold profile, whose end speed lags a smoothly
-        accelerating plan; the reserve lets the drive absorb that lag and the
-        segment-wise constant ``λ̈`` of the timing law between grid points.
+        Fraction of ``A_max`` held in reserve by the plan, likewise. The reserve
+        absorbs the segment-wise constant ``λ̈`` of the timing law between grid
+        points; the plan is tracked with ``actuators.tracking_command``.
+    adapt_error : float or None
+        Moving mean of a wheel's tracking error (estimated angle minus the angle the
+        previous period sent it to) above which the plant is taken not to be the
+        model, rad: the safe margins below then hold for the rest of the run and the
+        plan is tracked with eq. 9 alone. None: the margins never change.
+    adapt_window : float
+        Time constant of that moving mean, s.
+    safe_rate_margin, safe_accel_margin : float
+        The margins once the tracking error has said the plant lags, fractions of
+        ``Omega_max`` and ``A_max``: the reserve that lets each wheel catch up with
+        the plan (eq. 9's ramp-then-hold end speed lags a smoothly accelerating
+        plan) and the offset loop room to act.
     grid : int
         Segments of the final timing-law grid.
     coarse_grid : int
@@ -57,8 +69,8 @@ class TOOptions:
         and let it back when it agrees again (needs the estimator).
     """
 
-    rate_margin: float = 0.05
-    accel_margin: float = 0.1
+    rate_margin: float = 0.005
+    accel_margin: float = 0.01
     grid: int = 400
     coarse_grid: int = 60
     optimise: bool = True
@@ -71,9 +83,17 @@ class TOOptions:
     min_speed_ratio: float = 0.1
     estimator: bool = True
     fault_detection: bool = True
+    adapt_error: float | None = math.radians(0.1)
+    adapt_window: float = 0.4
+    safe_rate_margin: float = 0.05
+    safe_accel_margin: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("rate_margin", "accel_margin"):
+        if self.adapt_window <= 0.0:
+            raise ValueError(f"adapt_window must be > 0, got {self.adapt_window!r}")
+        if self.adapt_error is not None and not self.adapt_error > 0.0:
+            raise ValueError(f"adapt_error must be > 0 or None, got {self.adapt_error!r}")
+        for name in ("rate_margin", "accel_margin", "safe_rate_margin", "safe_accel_margin"):
             v = getattr(self, name)
             if not 0.0 <= v < 1.0:
                 raise ValueError(f"{name} must lie in [0, 1), got {v!r}")
@@ -81,6 +101,10 @@ class TOOptions:
             raise ValueError("grid and coarse_grid must be >= 2")
         if self.max_evaluations < 0:
             raise ValueError("max_evaluations must be >= 0")
+
+    def with_margins(self, rate_margin: float, accel_margin: float) -> TOOptions:
+        """These options with other plan margins (fractions of the limits)."""
+        return replace(self, rate_margin=rate_margin, accel_margin=accel_margin)
 
 
 def limits_for_plan(limits: SteeringLimits, options: TOOptions) -> tuple[float, float]:
