@@ -216,7 +216,12 @@ class TimeOptimalController:
                 self._pending = True
         estimate, self.estimate = self.estimate, None
         self._since_drift += self.T
-        if self._tracking_lags(estimate, angle_now):
+        if (
+            self._tracking_lags(estimate, angle_now)
+            and self._remaining() > self.options.drift_interval
+        ):
+            # Replan with the safe margins, unless the wheels are already braking onto
+            # the target: then they apply from the next plan on.
             self._pending = True
         if self._pending:
             # A new target replans from the plan the drives are executing, which is
@@ -297,6 +302,10 @@ class TimeOptimalController:
     def _options(self) -> TOOptions:
         """The options with the margins in force (:mod:`.to_margins`)."""
         return self.margins.planning_options()
+
+    def _remaining(self) -> float:
+        """Time left on the plan being executed, s (0 once it has ended)."""
+        return max(0.0, self.plan.total_time - self._clock)
 
     def _tracking_lags(self, estimate: ChartState | None, angle_now: np.ndarray) -> bool:
         """Fold this period's tracking error into the margins; True when they grew."""

@@ -11,8 +11,11 @@ angles the previous period sent them to. When the error's moving mean (time cons
 ``TOOptions.adapt_window``) exceeds ``TOOptions.adapt_error`` on some wheel in use,
 the plant is not the model: the margins switch to the safe ones
 (``safe_rate_margin``, ``safe_accel_margin``) for the rest of the run, the controller
-replans from its estimate and tracks with eq. 9 alone, whose landing on the planned
-angle every period is what a lagging unit needs (docs/theory.md §14).
+replans (unless the plan is in its last ``drift_interval``) and tracks with eq. 9
+alone, whose landing on the planned angle every period is what a lagging unit needs.
+On the ideal plant the error stays below about 0.1°: it peaks after a switch from
+cruise to full braking, where the drive's speed falls a little behind a plan that
+brakes at ``(1 - accel_margin) A_max`` and catches up only by the margin.
 
 Nothing here reads the plant: (N,) arrays of angles over the wheels, rad.
 """

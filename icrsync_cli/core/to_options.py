@@ -70,7 +70,7 @@ class TOOptions:
     """
 
     rate_margin: float = 0.005
-    accel_margin: float = 0.01
+    accel_margin: float = 0.02
     grid: int = 400
     coarse_grid: int = 60
     optimise: bool = True
@@ -83,7 +83,7 @@ class TOOptions:
     min_speed_ratio: float = 0.1
     estimator: bool = True
     fault_detection: bool = True
-    adapt_error: float | None = math.radians(0.1)
+    adapt_error: float | None = math.radians(0.12)
     adapt_window: float = 0.4
     safe_rate_margin: float = 0.05
     safe_accel_margin: float = 0.1
