@@ -18,6 +18,7 @@ stopping.install()
 def main() -> None:
     """Import the command line (a signal meanwhile exits 130/143) and run it."""
     try:
+        stopping.arm()  # a signal since the handlers went in raises here, inside the try
         from icrsync_cli.cli import main as command_line
     except stopping.Interrupted as err:
         # No run has started: there is nothing to finish or to log.

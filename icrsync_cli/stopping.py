@@ -20,7 +20,7 @@ import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["Interrupted", "cooperative", "exit_code", "handlers", "install", "requested"]
+__all__ = ["Interrupted", "arm", "cooperative", "exit_code", "handlers", "install", "requested"]
 
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
@@ -77,9 +77,23 @@ def exit_code() -> int:
 
 
 def install() -> None:
-    """Install the handlers for good (``python -m icrsync_cli``, before the imports)."""
+    """Install the handlers for good (``python -m icrsync_cli``, before the imports).
+
+    Until :func:`arm` a signal only sets the flag: the entry module installs them at
+    its top, and an exception raised there, before ``main`` has entered the block that
+    turns it into one line, would be a traceback (exit 1).
+    """
+    _state.depth += 1
     for s in _SIGNALS:
         signal.signal(s, _handler)
+
+
+def arm() -> None:
+    """End :func:`install`'s deferral; a signal that came meanwhile raises now."""
+    _state.depth = max(_state.depth - 1, 0)
+    if _state.signum is not None and _state.depth == 0 and not _state.raised:
+        _state.raised = True
+        raise Interrupted(_state.signum)
 
 
 @contextmanager

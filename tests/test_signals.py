@@ -238,3 +238,23 @@ def test_the_console_script_installs_the_handlers_before_any_heavy_import(tmp_pa
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
     assert done.stdout.split("\n")[0] == "[] ['icrsync_cli.stopping']", done
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_between_the_handlers_and_main(tmp_path, signum):
+    """The console script imports the entry module (which installs the handlers at its
+    top) and only then calls ``main``: a signal in between is kept until ``main`` can
+    turn it into one line, instead of escaping as a traceback with exit 1."""
+    script = (
+        "import os, sys\n"
+        "from icrsync_cli.__main__ import main\n"
+        f"os.kill(os.getpid(), {int(signum)})\n"
+        "sys.argv = ['icrsync', '--help']\n"
+        "sys.exit(main())\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert proc.returncode == STATUS[signum], proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip() == "icrsync: interrupted", proc.stderr
