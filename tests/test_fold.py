@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
@@ -136,6 +136,7 @@ def test_targets_at_the_stops_fold_one_way_and_are_approached_from_either_side(c
     st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)),
     st.integers(2, 12),
 )
+@example((-2.0, -2.0), (2.0, 2.0), (0.0011, -0.0011), 3)  # 1.6 mm from the wheel
 def test_continuous_angles_follow_the_axis_however_coarse_the_samples(a, b, wheel, m):
     """``continuous_angles`` along a straight Cartesian path: every row is the fold
     plus a multiple of pi, and the total turn equals that of a fine sampling (the
@@ -143,9 +144,15 @@ def test_continuous_angles_follow_the_axis_however_coarse_the_samples(a, b, whee
     P = np.array([wheel])
     q = np.linspace(a, b, m)
     U, W = q[:, 0:1] - P[:, 0], q[:, 1:2] - P[:, 1]
-    fine = np.linspace(a, b, 20001)
+    seg, off = np.subtract(b, a), np.subtract(wheel, a)
+    length = math.hypot(*seg)
+    t = min(max(float(off @ seg) / length**2, 0.0), 1.0) if length > 1e-9 else 0.0
+    closest = math.hypot(*(off - t * seg))  # the path's least distance to the wheel
+    assume(closest > 1e-3)  # not over the wheel
+    # The reference must resolve the pass: a step of closest/20 turns the axis by
+    # under 0.05 rad (a fixed 20001 samples turned it by 0.18 rad 1.6 mm from a wheel).
+    fine = np.linspace(a, b, max(20001, math.ceil(20 * length / closest) + 1))
     Uf, Wf = fine[:, 0:1] - P[:, 0], fine[:, 1:2] - P[:, 1]
-    assume(np.min(np.hypot(Uf, Wf)) > 1e-3)  # not over the wheel
     coarse = kin.continuous_angles(U, W)
     turns = (coarse - kin.angles_from_UW(U, W)) / math.pi
     np.testing.assert_allclose(turns, np.rint(turns), atol=1e-9)
