@@ -22,6 +22,9 @@ SWEEP_FILES = ("ackermann", "point_turn", "transitions_point_turn", "transitions
 SWEEP_RUNS = 40
 SWEEP_DIR = ROOT / "runs" / "results" / "sweeps"
 NOISE_SCALES = (1, 2)
+#: The tracking issue's per-run goals: mean true-angle RMSE and final error, degrees.
+RMSE_GOAL_DEG = 0.05
+FINAL_GOAL_DEG = 0.5
 
 
 def _rover(name: str, scale: float):
@@ -132,6 +135,20 @@ def _paired(diff: list[float]) -> str:
     return f"{mean:+.1e}° ± {half:.1e}°"
 
 
+def _outside(cells: list[str]) -> str:
+    """The issue's first two tests: every run's mean RMSE and final error."""
+    if not cells:
+        return (
+            f"Every run has a mean RMSE of at most {RMSE_GOAL_DEG}° and a final error of at most "
+            f"{FINAL_GOAL_DEG}°.\n"
+        )
+    return (
+        f"Runs with a mean RMSE above {RMSE_GOAL_DEG}° or a final error above {FINAL_GOAL_DEG}°: "
+        + "; ".join(cells)
+        + ". Every other cell keeps every run within both.\n"
+    )
+
+
 def _verdict(higher: list[str], cells: int) -> str:
     """The issue's third test: the EKF's mean RMSE no higher than ``--no-estimator``."""
     if not higher:
@@ -150,7 +167,7 @@ def sweeps(ctx) -> str:
     # With ICRSYNC_SWEEPS_CACHED set, only the sweeps already in SWEEP_DIR are used;
     # a cell without one is listed as not run.
     cached = bool(os.environ.get("ICRSYNC_SWEEPS_CACHED"))
-    rows, higher, paired = [], [], 0
+    rows, higher, paired, outside = [], [], 0, []
     for scale, name, controller in _cells():
         if cached and not available(name, controller, scale, True):
             rows.append([f"{scale}×", name, controller, "0", "not run", *["–"] * 5])
@@ -159,6 +176,12 @@ def sweeps(ctx) -> str:
         rmse = _values(est, "rmse_mean_deg")
         final = _values(est, "final_error_deg")
         deact = sum(1 for v in _values(est, "deactivations_count") if v > 0)
+        over = sum(v > RMSE_GOAL_DEG for v in rmse), sum(v > FINAL_GOAL_DEG for v in final)
+        if any(over):
+            outside.append(
+                f"{scale}× {name} `{controller}`: {over[0]} run(s) above {RMSE_GOAL_DEG}° mean "
+                f"RMSE, {over[1]} above {FINAL_GOAL_DEG}° final error"
+            )
         plain, diff = "–", "–"
         if not cached or available(name, controller, scale, False):
             plain_rows = _sweep_rows(name, controller, scale, False)
@@ -207,4 +230,5 @@ def sweeps(ctx) -> str:
         + md_table(head, rows)
         + "\n"
         + _verdict(higher, paired)
+        + _outside(outside)
     )
