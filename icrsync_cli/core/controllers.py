@@ -376,19 +376,32 @@ class SMOptions:
     fault_detection: bool = True
 
 
-def loop_estimators(
+def loop_start(
     rover: Rover,
     chart: str,
     initial_angles: np.ndarray,
     initial_q: np.ndarray,
-    estimator: bool,
-    fault_detection: bool,
-) -> tuple[DriveObserver, IcrTracker | None]:
-    """The drive observer and, optionally, the ICR tracker a closed-loop controller owns.
+    options: SMOptions,
+    active: np.ndarray,
+) -> tuple[ChartState, DriveObserver, IcrTracker | None, np.ndarray]:
+    """How a closed-loop controller (``sm``, ``to``) starts: at rest at the ICR
+    ``initial_q``, with the drive observer and, optionally, the ICR tracker it owns.
 
     The run starts from the homed, aligned steering (the drives' own encoders after
     homing): the observer starts from ``initial_angles`` (N,) rad and the tracker
     from the ICR ``initial_q`` they are aligned to, both with the homing variance.
+    ``options`` is any options object with ``estimator`` and ``fault_detection``
+    (``SMOptions``, ``TOOptions``).
+
+    Returns
+    -------
+    state : ChartState
+        At ``initial_q`` with zero velocity.
+    observer : DriveObserver
+    tracker : IcrTracker or None
+        None with ``options.estimator`` off.
+    active : (N,) ndarray of bool
+        The tracker's active wheels, or ``active`` unchanged without a tracker.
     """
     observer = DriveObserver(
         initial_angles,
@@ -398,11 +411,12 @@ def loop_estimators(
         initial_variance=HOMED_ANGLE_STD**2,
     )
     tracker = (
-        IcrTracker(rover, chart, initial_q, HOMED_ANGLE_STD**2, fault_detection)
-        if estimator
+        IcrTracker(rover, chart, initial_q, HOMED_ANGLE_STD**2, options.fault_detection)
+        if options.estimator
         else None
     )
-    return observer, tracker
+    state = ChartState(chart, initial_q, np.zeros(2))
+    return state, observer, tracker, (tracker.active if tracker is not None else active)
 
 
 def loop_command(
@@ -453,10 +467,21 @@ def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndar
     )
 
 
-def hold_command(observer: DriveObserver, limits, T: float) -> np.ndarray:
-    """Speed commands that bring every drive to rest within ``A_max``, rad/s, (N,)."""
+def hold_command(
+    observer: DriveObserver, limits, T: float, icr: np.ndarray, active: np.ndarray, status: str
+) -> Command:
+    """The period's command while the tracker cannot start: every drive brought to
+    rest within ``A_max`` (rates (N,) rad/s), no planned angle; the observer is told.
+
+    ``icr`` (3,) is the controller's current ICR, ``active`` (N,) its wheels, and
+    ``status`` says why it holds (``/controller/status``).
+    """
     rate = observer.profile_rate
-    return np.sign(rate) * np.maximum(np.abs(rate) - limits.max_accel * T, 0.0)
+    rate = np.sign(rate) * np.maximum(np.abs(rate) - limits.max_accel * T, 0.0)
+    observer.predict(rate)
+    return Command(
+        rate=rate, angle=np.full(rate.shape, np.nan), icr=icr, active=active.copy(), status=status
+    )
 
 
 class SynchronizedController:
@@ -498,17 +523,9 @@ class SynchronizedController:
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
         q = kin.q_from_n(target.n, self.chart)
-        self.state = ChartState(self.chart, q, np.zeros(2))
-        self.observer, self.tracker = loop_estimators(
-            self.rover,
-            self.chart,
-            initial_angles,
-            q,
-            self.options.estimator,
-            self.options.fault_detection,
+        self.state, self.observer, self.tracker, self.active = loop_start(
+            self.rover, self.chart, initial_angles, q, self.options, self.active
         )
-        if self.tracker is not None:
-            self.active = self.tracker.active
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -587,15 +604,7 @@ class SynchronizedController:
 
     def _hold(self, status: str) -> Command:
         """Bring the drives to rest within ``A_max`` while the tracker cannot start."""
-        rate = hold_command(self.observer, self.limits, self.T)
-        self.observer.predict(rate)
-        return Command(
-            rate=rate,
-            angle=np.full(rate.shape, np.nan),
-            icr=self.state.n,
-            active=self.active.copy(),
-            status=status,
-        )
+        return hold_command(self.observer, self.limits, self.T, self.state.n, self.active, status)
 
     # -- internals ---------------------------------------------------------
     def _path_terms(self, q0: float, q1: float, v0: float, v1: float):

@@ -29,7 +29,7 @@ from .controllers import (
     catch_up_command,
     hold_command,
     loop_command,
-    loop_estimators,
+    loop_start,
     project_to_polygon,
 )
 from .estimation import DriveObserver
@@ -177,17 +177,9 @@ class TimeOptimalController:
                 q = kin.q_from_n(n0, self.chart, near=q)
             except ValueError:
                 pass
-        self.state = ChartState(self.chart, q, np.zeros(2))
-        self.observer, self.tracker = loop_estimators(
-            self.rover,
-            self.chart,
-            initial_angles,
-            q,
-            self.options.estimator,
-            self.options.fault_detection,
+        self.state, self.observer, self.tracker, self.active = loop_start(
+            self.rover, self.chart, initial_angles, q, self.options, self.active
         )
-        if self.tracker is not None:
-            self.active = self.tracker.active
         self.plan = hold_plan(self.chart, q)
         self._clock = 0.0
         self._offset = (np.zeros(2), np.zeros(2))
@@ -287,15 +279,7 @@ class TimeOptimalController:
 
     def _hold(self, status: str) -> Command:
         """Bring the drives to rest within ``A_max`` while the tracker cannot start."""
-        rate = hold_command(self.observer, self.limits, self.T)
-        self.observer.predict(rate)
-        return Command(
-            rate=rate,
-            angle=np.full(rate.shape, np.nan),
-            icr=self.state.n,
-            active=self.active.copy(),
-            status=status,
-        )
+        return hold_command(self.observer, self.limits, self.T, self.state.n, self.active, status)
 
     # -- internals ---------------------------------------------------------
     @property
