@@ -49,10 +49,9 @@ OTHER_PLANTS = {
 }
 
 #: Cases that do not meet the thresholds yet, with what was measured (seed 0, noise
-#: free); README "How sm and to cope" lists them. Not diagnosed.
+#: free); docs/results.md "Robustness" lists every miss of the wider class.
 KNOWN_MISSES = {
-    ("sm", "eight_wheel", "slow_pair_lag", "ackermann"): "final error 1.01°",
-    ("to", "four_wheel", "delay_backlash", "point_turn"): "peak 0.51° (mean 0.016°)",
+    ("to", "four_wheel", "delay_backlash", "point_turn"): "peak 0.53° (mean 0.018°)",
 }
 OTHER_CASES = [
     (c, r, p, q)
