@@ -77,6 +77,11 @@ _CHART = {
 _Q = _array("ICR chart coordinates q; m (cartesian) or rad (unisphere)", _NUMBER, 2)
 _QDOT = _array("rate of the chart coordinates; m/s (cartesian) or rad/s (unisphere)", _NUMBER, 2)
 
+#: The ICR as every ICR topic carries it: finite point (null at infinity) and ``n``.
+_ICR_POINT = {"x": _num(_ICR_X, nullable=True), "y": _num(_ICR_Y, nullable=True), "n": _ICR_N}
+#: A controller's state in its chart (plan and estimate).
+_CHART_STATE = {"chart": _CHART, "q": _Q, "qdot": _QDOT}
+
 SCHEMAS: dict[str, tuple[str, dict]] = {
     "/steering/actual": _schema(
         "icrsync.SteeringState",
@@ -106,33 +111,23 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
         "icrsync.IcrTarget",
         "Target instantaneous centre of rotation (ICR) of the current sequence step.",
         {
-            "x": _num(_ICR_X, nullable=True),
-            "y": _num(_ICR_Y, nullable=True),
-            "n": _ICR_N,
+            **_ICR_POINT,
         },
     ),
     "/icr/plan": _schema(
         "icrsync.IcrPlan",
         "Planned (reference) ICR and its motion in the chart used by the controller.",
         {
-            "x": _num(_ICR_X, nullable=True),
-            "y": _num(_ICR_Y, nullable=True),
-            "n": _ICR_N,
-            "chart": _CHART,
-            "q": _Q,
-            "qdot": _QDOT,
+            **_ICR_POINT,
+            **_CHART_STATE,
         },
     ),
     "/icr/estimate": _schema(
         "icrsync.IcrEstimate",
         "Estimated ICR from the measured steering angles, with its covariance.",
         {
-            "x": _num(_ICR_X, nullable=True),
-            "y": _num(_ICR_Y, nullable=True),
-            "n": _ICR_N,
-            "chart": _CHART,
-            "q": _Q,
-            "qdot": _QDOT,
+            **_ICR_POINT,
+            **_CHART_STATE,
             "cov": _array(
                 "covariance of the state [q, qdot], row-major 4x4; units are products of "
                 "the units of q and qdot",
@@ -162,9 +157,7 @@ SCHEMAS: dict[str, tuple[str, dict]] = {
         "icrsync.Event",
         "Sequence event: a new target ICR, speed and steering mode.",
         {
-            "x": _num(_ICR_X, nullable=True),
-            "y": _num(_ICR_Y, nullable=True),
-            "n": _ICR_N,
+            **_ICR_POINT,
             "speed": _num("target rover speed, m/s"),
             "mode": {"type": "string", "description": "steering mode (no unit)"},
         },
@@ -284,17 +277,22 @@ def _jany(value) -> str:
     """Anything else, as ``logio.encode_message`` writes it."""
     text = json.dumps(value, separators=(",", ":"), allow_nan=True)
     if "NaN" in text or "Infinity" in text:
-        text = json.dumps(_scrub(value), separators=(",", ":"), allow_nan=False)
+        text = json.dumps(scrub(value), separators=(",", ":"), allow_nan=False)
     return text
 
 
-def _scrub(o):
+def scrub(o):
+    """Return ``o`` with non-finite floats replaced by ``None`` and numpy arrays and
+    scalars (anything with ``tolist``) converted, recursively (the log's JSON has no
+    ``NaN``/``Infinity`` tokens; ``logio.encode_message`` uses this too)."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
-        return {k: _scrub(v) for k, v in o.items()}
+        return {k: scrub(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_scrub(v) for v in o]
+        return [scrub(v) for v in o]
+    if hasattr(o, "tolist"):  # numpy, duck-typed: this module imports no numpy
+        return scrub(o.tolist())
     return o
 
 

@@ -46,7 +46,7 @@ from mcap.writer import CompressionType, Writer
 from icrsync_cli import __version__
 from icrsync_cli.files import AtomicFile, OutputError
 
-from .contract import SCHEMAS
+from .contract import SCHEMAS, scrub
 
 __all__ = [
     "LIBRARY",
@@ -130,21 +130,6 @@ def _default(o: Any) -> Any:
     raise TypeError(f"object of type {type(o).__name__} is not JSON serializable")
 
 
-def _scrub(o: Any) -> Any:
-    """Return ``o`` with numpy converted and non-finite floats replaced by ``None``."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _scrub(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_scrub(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _scrub(o.tolist())
-    if isinstance(o, np.generic):
-        return _scrub(o.item())
-    return o
-
-
 _fast_encode = json.JSONEncoder(
     separators=(",", ":"), allow_nan=True, ensure_ascii=True, default=_default
 ).encode
@@ -178,7 +163,7 @@ def encode_message(msg: Mapping[str, Any]) -> bytes:
     # be present. A string value containing "NaN"/"Infinity" merely costs a re-encode.
     s = _fast_encode(msg)
     if "NaN" in s or "Infinity" in s:
-        s = _strict_encode(_scrub(msg))
+        s = _strict_encode(scrub(msg))
     return s.encode("ascii")
 
 
