@@ -50,9 +50,7 @@ OTHER_PLANTS = {
 
 #: Cases that do not meet the thresholds yet, with what was measured (seed 0, noise
 #: free); docs/results.md "Robustness" lists every miss of the wider class.
-KNOWN_MISSES = {
-    ("to", "four_wheel", "delay_backlash", "point_turn"): "peak 0.53° (mean 0.018°)",
-}
+KNOWN_MISSES: dict = {}
 OTHER_CASES = [
     (c, r, p, q)
     for c in ("sm", "to")

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import actuators as act
+from icrsync_cli.core.controllers import approach_limited
 from icrsync_cli.core.model import SteeringLimits
 from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
@@ -76,6 +77,58 @@ def test_tracking_settles_on_the_plan_and_stays(rho, start_error):
     errors = _track(_tracking, rho, start_error=start_error)
     assert _misses(errors) <= 1, errors
     assert np.abs(errors[-5:]).max() < 1e-9, errors
+
+
+def _catch_up(command, start_error, accel, periods=22):
+    """A wheel ``start_error`` rad behind a plan that starts at 0.1 rad/s and changes
+    speed at ``accel`` rad/s²; the angle error to the plan after each period, rad
+    (positive: past the plan)."""
+
+    def plan(t):
+        return 0.1 * t + 0.5 * accel * t * t, 0.1 + accel * t
+
+    angle, speed, errors = -start_error, np.array([0.1]), []
+    for k in range(periods):
+        _, rate_now = plan(k * T)
+        nxt, rate_next = plan((k + 1) * T)
+        delta = np.array([nxt - angle])
+        cmd = command(delta, speed, np.array([rate_now]), np.array([rate_next]))
+        speed, moved = act.ramp_profile(speed, cmd, LIMITS.max_accel, T)
+        angle += float(moved[0])
+        errors.append(angle - nxt)
+    return np.array(errors)
+
+
+def _braked(delta, speed, rate, rate_next):
+    eq9 = act.ramp_command(delta, speed, LIMITS, T)
+    return approach_limited(eq9, delta, speed, rate, rate_next, LIMITS, T)
+
+
+@pytest.mark.parametrize("start_error", [0.005, 0.0175, 0.05])
+@pytest.mark.parametrize("accel", [0.0, 0.02, -0.02])
+def test_a_wheel_far_behind_its_plan_catches_up_without_overshoot(start_error, accel):
+    """0.3° to 3° behind a cruising, accelerating or braking plan: eq. 9 alone ramps
+    at full acceleration until it lands and then overshoots (0.0145 rad from 1°
+    behind a cruising plan, 0.1 rad from 3° behind a braking one); limited to the
+    braking speed it passes the plan by at most the ramp's own ripple within a period
+    (``A_max T² / 8``), then stays on it."""
+    errors = _catch_up(_braked, start_error, accel)
+    assert errors.max() <= 0.125 * LIMITS.max_accel * T * T, errors
+    assert np.abs(errors[-5:]).max() < 1e-9, errors
+    if start_error >= 0.0175:
+        assert _catch_up(_eq9, start_error, accel).max() > 3e-3
+
+
+def test_braking_limit_leaves_a_wheel_on_its_plan_unchanged():
+    """Within one period's ramp of the plan the command is eq. 9's own."""
+    rng = np.random.default_rng(1)
+    speed = rng.uniform(-0.15, 0.15, 200)
+    rate = speed + rng.uniform(-0.005, 0.005, 200)
+    rate_next = rate + rng.uniform(-0.005, 0.005, 200)
+    error = rng.uniform(-0.49, 0.49, 200) * LIMITS.max_accel * T * T
+    delta = error + 0.5 * (rate + rate_next) * T
+    eq9 = act.ramp_command(delta, speed, LIMITS, T)
+    assert np.array_equal(approach_limited(eq9, delta, speed, rate, rate_next, LIMITS, T), eq9)
 
 
 def test_tracking_stays_within_the_reachable_speeds():

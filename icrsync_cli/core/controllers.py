@@ -455,6 +455,13 @@ def loop_command(
     )
 
 
+def braking_speed(distance: np.ndarray, accel, braking: float = 0.7) -> np.ndarray:
+    """``sqrt(2 braking accel |distance|)``: the speed, rad/s, from which a drive that
+    decelerates at ``braking accel`` (rad/s², scalar or (N,)) stops within ``distance``
+    (N,) rad (docs/theory.md §7)."""
+    return np.sqrt(2.0 * braking * accel * np.abs(distance))
+
+
 def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndarray:
     """Speed commands that bring deactivated drives back to their planned angles, rad/s.
 
@@ -463,8 +470,61 @@ def catch_up_command(delta: np.ndarray, limits, braking: float = 0.7) -> np.ndar
     arrives without the overshoot eq. 9 would give it.
     """
     return np.sign(delta) * np.minimum(
-        limits.max_rate, np.sqrt(2.0 * braking * limits.max_accel * np.abs(delta))
+        limits.max_rate, braking_speed(delta, limits.max_accel, braking)
     )
+
+
+def approach_limited(
+    command: np.ndarray,
+    delta: np.ndarray,
+    omega_n: np.ndarray,
+    plan_rate: np.ndarray,
+    plan_rate_next: np.ndarray,
+    limits,
+    T: float,
+) -> np.ndarray:
+    """A tracking command kept to a speed toward the plan from which the drive can
+    still brake onto it, rad/s (N,).
+
+    Eq. 9 lands on the next planned angle whenever one period's ramp can; a drive
+    further off (it lagged, or the plan jumped) gets eq. 9's full ramp toward the plan
+    period after period and arrives with a speed error it cannot take back in time,
+    so it overshoots, and on a plant that lags it rings. Here, for a drive more than
+    one period's ramp (``A_max T² / 2``) off its plan, the speed toward the plan at the
+    end of the period, ``u = sign(e) (ω_c - r_next)``, is kept to what braking at the
+    acceleration the plan leaves the drive, ``a = A_max - |Δr| / T``, takes back
+    within the distance left after the period: ``u² <= 2 a (|e| - (u_n + u) T / 2)``,
+    with ``e`` the plan's angle at the start of the period minus the drive's and
+    ``u_n`` the speed toward it now (docs/theory.md §7, the braking speed). Nearer the
+    plan the command is unchanged. The result is kept within the speeds reachable in
+    one period and ``±Omega_max``.
+
+    Parameters
+    ----------
+    command : (N,) ndarray
+        The tracking command (eq. 9 or ``actuators.tracking_command``), rad/s.
+    delta : (N,) ndarray
+        Planned angle at the end of the period minus the current angle, rad.
+    omega_n : (N,) ndarray
+        Current speed of each drive's ramp, rad/s.
+    plan_rate, plan_rate_next : (N,) ndarray
+        Planned rates at the start and the end of the period, rad/s.
+    limits, T : SteeringLimits, float
+    """
+    A = limits.max_accel
+    error = delta - 0.5 * (plan_rate + plan_rate_next) * T
+    toward = np.where(error >= 0.0, 1.0, -1.0)
+    a = np.maximum(A - np.abs(plan_rate_next - plan_rate) / T, 0.1 * A)
+    h = 0.5 * a * T
+    closing = toward * (omega_n - plan_rate)
+    radicand = h * h + 2.0 * a * (np.abs(error) - 0.5 * closing * T)
+    u_max = np.sqrt(np.maximum(radicand, 0.0)) - h
+    far = np.abs(error) > 0.5 * A * T * T
+    over = far & (toward * (command - plan_rate_next) > u_max)
+    limited = np.where(over, plan_rate_next + toward * u_max, command)
+    reach = A * T
+    limited = np.clip(limited, omega_n - reach, omega_n + reach)
+    return np.clip(limited, -limits.max_rate, limits.max_rate)
 
 
 def hold_command(

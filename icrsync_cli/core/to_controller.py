@@ -26,6 +26,7 @@ from . import kinematics as kin
 from .actuators import ramp_command, tracking_command
 from .control_types import ChartState, Command, Measurement, Target
 from .controllers import (
+    approach_limited,
     catch_up_command,
     hold_command,
     loop_command,
@@ -306,20 +307,19 @@ class TimeOptimalController:
         While the plant tracks as modelled: eq. 9 blended with the plan's rates at
         the period's ``start`` and ``end`` (``actuators.tracking_command``, no
         period-2 ring, docs/theory.md §6). Once the margins have grown (the plant
-        lags), eq. 9 alone, which lands on the planned angle every period.
+        lags), eq. 9 alone, which lands on the planned angle every period, with the
+        speed toward the plan of a wheel further off kept to what it can brake from
+        (``controllers.approach_limited``): eq. 9's full ramp made a wheel that had
+        fallen a degree behind overshoot by as much, and on a lagging plant ring.
         """
         omega_n = self.observer.profile_rate
-        if self.margins.adapted:
-            return ramp_command(delta, omega_n, self.limits, self.T)
         P = self.positions
-        return tracking_command(
-            delta,
-            omega_n,
-            kin.jacobian(P, start.q, self.chart) @ start.qdot,
-            kin.jacobian(P, end.q, self.chart) @ end.qdot,
-            self.limits,
-            self.T,
-        )
+        r0 = kin.jacobian(P, start.q, self.chart) @ start.qdot
+        r1 = kin.jacobian(P, end.q, self.chart) @ end.qdot
+        if not self.margins.adapted:
+            return tracking_command(delta, omega_n, r0, r1, self.limits, self.T)
+        command = ramp_command(delta, omega_n, self.limits, self.T)
+        return approach_limited(command, delta, omega_n, r0, r1, self.limits, self.T)
 
     def _drifted(self, estimate: ChartState) -> bool:
         P = self.positions
@@ -384,11 +384,17 @@ class TimeOptimalController:
                 P, self.limits, self.chart, q0, qdot0, q1, self._options, self.T, reference
             )
             if not self.plan.feasible and self.margins.adapted:
-                # The motion in progress rides the small margins it was planned with,
-                # so the safe ones may not continue it: keep the small ones until rest.
-                small = plan_transition(
-                    P, self.limits, self.chart, q0, qdot0, q1, self.options, self.T, reference
-                )
-                self.plan = small if small.feasible else self.plan
+                # The motion in progress may ride the small rate margin it was planned
+                # with, so the safe one may not continue it: keep the small rate margin
+                # but the safe acceleration margin (what a lagging wheel needs to catch
+                # up), and only then the small ones.
+                o = self.options
+                for options in (o.with_margins(o.rate_margin, self._options.accel_margin), o):
+                    fallback = plan_transition(
+                        P, self.limits, self.chart, q0, qdot0, q1, options, self.T, reference
+                    )
+                    if fallback.feasible:
+                        self.plan = fallback
+                        break
         self.plans.append(self.plan)
         self._clock = 0.0

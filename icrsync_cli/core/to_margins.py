@@ -12,7 +12,10 @@ angles the previous period sent them to. When the error's moving mean (time cons
 the plant is not the model: the margins switch to the safe ones
 (``safe_rate_margin``, ``safe_accel_margin``) for the rest of the run, the controller
 replans (unless the plan is in its last ``drift_interval``) and tracks with eq. 9
-alone, whose landing on the planned angle every period is what a lagging unit needs.
+alone, whose landing on the planned angle every period is what a lagging unit needs
+(limited, for a wheel far off its plan, to the speed it can brake from). A replan
+from a moving state that the safe margins cannot continue keeps the small rate margin
+with the safe acceleration margin, and only failing that the small ones.
 On the ideal plant the error stays below about 0.1°: it peaks after a switch from
 cruise to full braking, where the drive's speed falls a little behind a plan that
 brakes at ``(1 - accel_margin) A_max`` and catches up only by the margin.
