@@ -44,33 +44,37 @@ def test_twenty_events_cost_at_most_six_times_five(controller):
     assert ratio < 6.0, ratio
 
 
-def _to_cost_per_plan(n: int, repeats: int) -> float:
-    """CPU time of a ``to`` run of n events divided by the plans it made (median)."""
+def _to_run(n: int) -> tuple[float, int]:
+    """CPU time of one ``to`` run of n events, s, and the plans it made."""
     rover = default_rover()
     events = [
         {"t": 1.0 + 3.0 * k, "icr": list(TARGETS[k % len(TARGETS)]), "speed": 0.0} for k in range(n)
     ]
     data = {"name": "many", "mode": "point_turn", "duration": 3.0 * n, "events": events}
     sequence = sequence_from_dict(data, "many.yaml", rover)
-    costs = []
-    for _ in range(repeats):
-        ctrl = make_controller("to", rover, sequence.mode)
-        start = time.process_time()
-        simulate(rover, sequence, ctrl, np.random.default_rng(0))
-        costs.append((time.process_time() - start) / len(ctrl.plans))
-    return statistics.median(costs)
+    ctrl = make_controller("to", rover, sequence.mode)
+    start = time.process_time()
+    simulate(rover, sequence, ctrl, np.random.default_rng(0))
+    return time.process_time() - start, len(ctrl.plans)
 
 
-def test_to_costs_the_same_per_plan_in_a_long_run():
-    """`to`'s cost is its plans': a plan late in a long run costs what an early one does.
+def test_to_plans_once_per_event_and_costs_the_same_per_event_in_a_long_run():
+    """`to` replans on what happened, not on what accumulated (issue 11).
 
-    `to` replans on every event and on drift, and the drift replans grow with the run
-    (5 events: 4 plans; 20: 31; 40: 75), so the cost per event is not yet constant at
-    these lengths; what the planner owns is the cost per plan. Measured per plan on a
-    loaded 2-core machine: 0.25 s (5 events), 0.21 s (10), 0.22 s (20), 0.22 s (40),
-    a spread of ±15%. The band [1/2, 2] fails a planner whose cost grows with the
-    plans before it (5 -> 20 events is 4 -> 31 plans: a cost per plan proportional to
-    the plans before it would give a ratio of about 6).
+    On the ideal plant nothing but the events (and the start) may trigger a plan: no
+    drift replan, no margin adaptation. So n events give at most n + 1 plans; an
+    artefact that accumulates with the run (an earlier `to`: 5 events 4 plans, 20
+    events 31) fails that at once. And the cost per event of a long run is an early
+    one's: measured on a loaded 2-core machine, 213 ms per event at 40 events and
+    219 ms at 5 (CPU, medians of 3), a ratio of 0.97; the 5-event run has a larger
+    share of cheap holds (2 of 6 plans), so 20 vs 5 may read up to about 1.2. The
+    bound 1.6 fails a cost per event that grows by 60% from 5 to 20 events (the
+    earlier `to`'s replans alone gave 1.9).
     """
-    ratio = _to_cost_per_plan(20, 1) / _to_cost_per_plan(5, 3)
-    assert 0.5 < ratio < 2.0, ratio
+    long = [_to_run(20) for _ in range(2)]
+    short = [_to_run(5) for _ in range(3)]
+    assert all(plans <= 21 for _, plans in long), long
+    assert all(plans <= 6 for _, plans in short), short
+    per_event = statistics.median(c for c, _ in long) / 20
+    ratio = per_event / (statistics.median(c for c, _ in short) / 5)
+    assert 0.5 < ratio < 1.6, ratio

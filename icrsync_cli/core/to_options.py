@@ -45,6 +45,9 @@ class TOOptions:
         Try the optimised Bézier path as well as the straight one.
     max_evaluations : int
         Budget of TOPP evaluations of the Nelder–Mead path optimisation.
+    stall_evaluations : int
+        The optimisation stops after this many evaluations in a row without a gain
+        of 0.1% in time (``to_search.STALL_GAIN``).
     wheel_margin : float
         Closest approach of the ICR to a wheel, m.
     pole_margin : float
@@ -75,6 +78,7 @@ class TOOptions:
     coarse_grid: int = 60
     optimise: bool = True
     max_evaluations: int = 150
+    stall_evaluations: int = 20
     wheel_margin: float = kin.WHEEL_CLEARANCE
     pole_margin: float = 0.05
     drift_angle: float = math.radians(1.0)
@@ -101,6 +105,8 @@ class TOOptions:
             raise ValueError("grid and coarse_grid must be >= 2")
         if self.max_evaluations < 0:
             raise ValueError("max_evaluations must be >= 0")
+        if self.stall_evaluations < 1:
+            raise ValueError("stall_evaluations must be >= 1")
 
     def with_margins(self, rate_margin: float, accel_margin: float) -> TOOptions:
         """These options with other plan margins (fractions of the limits)."""

@@ -15,7 +15,9 @@ The candidates of :func:`plan_transition`, each timed on ``options.grid`` segmen
   ``q̇0`` from a moving start.
 * ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
   then the best rest-to-rest plan from there. This always exists and is the
-  fallback when the target lies behind the current motion.
+  fallback when the target lies behind the current motion. It is skipped when the
+  brake plus the per-wheel rest-to-rest bound from its end already take longer
+  than a feasible direct candidate (no rest-to-rest plan beats that bound).
 
 A candidate is refused when its path fails :func:`path_problem`, its timing law
 cannot start from the current speed, or its angles sampled at ``period`` break
@@ -28,13 +30,14 @@ Pure numpy. No I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import kinematics as kin
+from .actuators import rest_to_rest_time
 from .model import SteeringLimits
-from .to_options import TOOptions
+from .to_options import TOOptions, limits_for_plan
 from .to_path import BezierPath, angle_derivatives, sample_path, straight_path
 from .to_search import brake_leg, optimise_path
 from .to_timing import Leg, Profile, evaluate_path
@@ -338,6 +341,16 @@ class _Candidates:
         if brake is None:
             self.problems["brake"] = "no braking leg along the current velocity is feasible"
             return
+        # No rest-to-rest plan beats the per-wheel bound (docs/theory.md §11): when the
+        # brake and that bound already take longer than a feasible candidate, skip it.
+        end = brake.path.end
+        s_rest = kin.steering_angles(positions, end, chart)
+        delta = kin.wrap_axis(kin.steering_angles(positions, self.q1, chart) - s_rest)
+        om, acc = limits_for_plan(limits, self.options)
+        bound = rest_to_rest_time(delta, replace(limits, max_rate=om, max_accel=acc))
+        if brake.duration + bound >= self.fastest():
+            self.problems["brake"] = "braking first cannot beat the direct path"
+            return
         rest = plan_transition(
             positions,
             limits,
@@ -351,6 +364,10 @@ class _Candidates:
         )
         self.evaluations += rest.evaluations
         self.add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
+
+    def fastest(self) -> float:
+        """Total time of the fastest feasible candidate so far, s (inf if none)."""
+        return min((p.total_time for p, _ in self.items if p.feasible), default=math.inf)
 
     def best(self, q0: np.ndarray) -> Plan:
         """The fastest feasible candidate, else the least bad timed one, else a hold."""

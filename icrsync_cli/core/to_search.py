@@ -19,6 +19,12 @@ from .to_options import TOOptions, limits_for_plan
 from .to_path import BezierPath, bezier_from_params, chord_frame, straight_path
 from .to_timing import Leg, Profile, evaluate_path
 
+#: Relative precision of :func:`brake_leg`'s bisection for the shortest braking length.
+BRAKE_TOLERANCE = 4e-3
+
+#: Relative gain in time below which a Nelder–Mead evaluation counts as no progress.
+STALL_GAIN = 1e-3
+
 
 def optimise_path(
     positions: np.ndarray,
@@ -35,8 +41,10 @@ def optimise_path(
 
     Nelder–Mead (scipy, imported here) over the free control points of
     :func:`bezier_from_params`, at most ``options.max_evaluations`` TOPP
-    evaluations on ``options.coarse_grid`` segments, starting from the straight path
-    (at rest) or the straight-ish Bézier tangent to the start velocity (moving).
+    evaluations on ``options.coarse_grid`` segments (fewer once
+    ``options.stall_evaluations`` in a row gain nothing, :func:`_nelder_mead`),
+    starting from the straight path (at rest) or the straight-ish Bézier tangent to
+    the start velocity (moving).
     Refused paths cost ``1e6`` s. ``rate_tolerance`` (rad/s) and ``reference`` (the
     wheels' start angles) are passed to :func:`evaluate_path`.
 
@@ -82,29 +90,52 @@ def optimise_path(
     else:
         z0 = np.zeros(4)
         cost(z0)
-    _nelder_mead(cost, z0, options.max_evaluations - count[0])
+    _nelder_mead(cost, z0, options.max_evaluations - count[0], options.stall_evaluations)
     path, lamdot0, t = best
     if path is None:
         path, lamdot0 = bezier_from_params(z0, q0, q1, qdot0, moving)
     return path, lamdot0, t, count[0]
 
 
-def _nelder_mead(cost, z0: np.ndarray, budget: int) -> None:
+class _Stalled(Exception):
+    """Raised inside :func:`_nelder_mead`'s cost when the search stopped improving."""
+
+
+def _nelder_mead(cost, z0: np.ndarray, budget: int, stall: int) -> None:
     """Nelder–Mead (scipy, imported here) from ``z0``, at most ``budget`` evaluations.
 
     The initial simplex steps 0.15 along each parameter; ``cost`` records the best.
+    The search stops early once ``stall`` evaluations in a row have not improved the
+    best time by ``STALL_GAIN`` of it (or found none feasible): the late
+    evaluations of a converged simplex shave well under 0.1% off the time, and they
+    were most of a plan's cost.
     """
     if budget <= z0.size + 1:
         return
     from scipy.optimize import minimize
 
+    record = [math.inf, 0]
+
+    def watched(z: np.ndarray) -> float:
+        value = cost(z)
+        if value < record[0] * (1.0 - STALL_GAIN):
+            record[:] = [value, 0]
+        else:
+            record[1] += 1
+            if record[1] >= stall:
+                raise _Stalled
+        return value
+
     simplex = np.vstack([z0, z0 + 0.15 * np.eye(z0.size)])
-    minimize(
-        cost,
-        z0,
-        method="Nelder-Mead",
-        options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3},
-    )
+    try:
+        minimize(
+            watched,
+            z0,
+            method="Nelder-Mead",
+            options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3},
+        )
+    except _Stalled:
+        pass
 
 
 def _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options) -> list[float]:
@@ -179,14 +210,15 @@ def brake_leg(
     # Start from the chart distance of a linear stop and grow gently: a frontier may
     # lie just beyond the shortest stop.
     hi = max(0.5 * speed * rate / acc, 1e-6)
+    lo = 0.0
     for _ in range(25):
         if attempt(hi, options.coarse_grid)[0] is not None:
             break
-        hi *= 1.2
+        lo, hi = hi, 1.2 * hi
     else:
         return None, count[0]
-    lo = 0.0
-    for _ in range(12):
+    # Bisect to BRAKE_TOLERANCE of the length (the leg is lengthened by 1% anyway).
+    while hi - lo > BRAKE_TOLERANCE * hi:
         mid = 0.5 * (lo + hi)
         if attempt(mid, options.coarse_grid)[0] is not None:
             hi = mid
