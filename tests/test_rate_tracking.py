@@ -36,9 +36,15 @@ def _track(command, rho, start_error=1e-4):
         t = min(t, t_stop)
         return r0 * t - 0.5 * a * t * t, r0 - a * t
 
-    angle, speed, errors = start_error, np.array([r0]), []
+    return _follow(command, plan, start_error, r0, periods)
+
+
+def _follow(command, plan, angle, speed, periods):
+    """One wheel from ``angle`` rad at ``speed`` rad/s following ``plan(t) -> (angle,
+    rate)`` with ``command``; the angle error to the plan after each period, rad."""
+    speed, errors = np.array([speed]), []
     for k in range(periods):
-        now, rate_now = plan(k * T)
+        _, rate_now = plan(k * T)
         nxt, rate_next = plan((k + 1) * T)
         delta = np.array([nxt - angle])
         cmd = command(delta, speed, np.array([rate_now]), np.array([rate_next]))
@@ -87,16 +93,7 @@ def _catch_up(command, start_error, accel, periods=22):
     def plan(t):
         return 0.1 * t + 0.5 * accel * t * t, 0.1 + accel * t
 
-    angle, speed, errors = -start_error, np.array([0.1]), []
-    for k in range(periods):
-        _, rate_now = plan(k * T)
-        nxt, rate_next = plan((k + 1) * T)
-        delta = np.array([nxt - angle])
-        cmd = command(delta, speed, np.array([rate_now]), np.array([rate_next]))
-        speed, moved = act.ramp_profile(speed, cmd, LIMITS.max_accel, T)
-        angle += float(moved[0])
-        errors.append(angle - nxt)
-    return np.array(errors)
+    return _follow(command, plan, -start_error, 0.1, periods)
 
 
 def _braked(delta, speed, rate, rate_next):
