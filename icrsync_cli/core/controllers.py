@@ -764,7 +764,7 @@ class SynchronizedController:
         swing out and back would otherwise stall the whole ICR.
         """
         remaining = np.abs(kin.wrap_axis(angles[1:] - angles[:-1])).sum(axis=0)
-        cap = np.minimum(Om, np.sqrt(2.0 * self.options.braking * A * remaining))
+        cap = np.minimum(Om, braking_speed(remaining, A, self.options.braking))
         implied = np.abs(J1 @ v_des)
         # Look ahead along the desired velocity too: where J grows along the path
         # (the ICR passing near a wheel) the speed must come down before the wheel
@@ -836,7 +836,7 @@ class NaiveController:
             rate = np.zeros_like(delta)
         else:
             rate = self.limits.max_rate * delta / peak
-            cap = np.sqrt(2.0 * self.limits.max_accel * np.abs(delta))
+            cap = braking_speed(delta, self.limits.max_accel, 1.0)
             rate = np.sign(rate) * np.minimum(np.abs(rate), cap)
         if self.active.all():
             P, fitted = self.positions, angle
