@@ -29,20 +29,26 @@ T = ROVER.controller.T
 OPTIONS = CopingOptions()
 
 
-def _drive(plant: Plant, periods: int = 400, seed: int = 0, rate_noise: float = 0.0):
+def _drive(
+    plant: Plant,
+    periods: int = 400,
+    seed: int = 0,
+    rate_noise: float = 0.0,
+    options: CopingOptions = OPTIONS,
+):
     """Drive the true plant with bang-bang-like commands; run the identification."""
     rover = replace(ROVER, plant=plant)
     model = plant_model(rover)
     rng = np.random.default_rng(seed)
     n = rover.n_wheels
     state = plant_initial(np.zeros(n), model)
-    ident = initial_identification(n, OPTIONS)
-    history = np.zeros((OPTIONS.max_delay + 1, n))
+    ident = initial_identification(n, options)
+    history = np.zeros((options.max_delay + 1, n))
     previous = np.zeros(n)
     limits = LIMITS
     for k in range(periods):
         measured = state.rate + rate_noise * rng.standard_normal(n)
-        ident = identify(ident, history, previous, measured, limits, T, OPTIONS)
+        ident = identify(ident, history, previous, measured, limits, T, options)
         previous = measured
         # Square waves of random period, then long ones that reach top speed; amplitude
         # up to twice Omega_max.
@@ -119,3 +125,74 @@ def test_smith_prediction_is_the_future_of_a_delayed_plant():
 def test_declared_limits_type_is_kept():
     got = achieved_limits(initial_identification(6, OPTIONS), LIMITS, OPTIONS)
     assert isinstance(got, SteeringLimits) and got == LIMITS
+
+
+def _steady(plant: Plant, command: float, periods: int, options: CopingOptions):
+    """Command every wheel ``command`` rad/s for ``periods``; the identification, and
+    the first period at which the slowest wheel held its top speed."""
+    model = plant_model(replace(ROVER, plant=plant))
+    n = ROVER.n_wheels
+    state = plant_initial(np.zeros(n), model)
+    ident = initial_identification(n, options)
+    history = np.zeros((options.max_delay + 1, n))
+    previous, held = np.zeros(n), None
+    for k in range(periods):
+        ident = identify(ident, history, previous, state.rate, LIMITS, T, options)
+        if held is None and state.rate.min() >= model.max_rate.min() - 1e-12:
+            held = k
+        previous = state.rate
+        history = np.concatenate([history[1:], np.full((1, n), command)])
+        state = plant_step(model, state, np.full(n, command), T, np.ones(n))
+    return ident, held
+
+
+def test_a_slow_wheel_is_found_within_a_few_periods_at_its_top_speed():
+    """Noise free, a wheel that holds a speed below its command is known
+    ``min_rate_samples`` periods after the one in which it reached that speed (whose
+    rate change is still the ramp's), even when the command
+    is only 3.6% above it: each period there costs synchronization. The rule of a
+    noisy sensor (5% above, five samples) never sees this wheel."""
+    plant = Plant(max_rate_scale=(1, 1, 0.84, 1, 1, 1))
+    command = 0.87 * LIMITS.max_rate
+    ident, held = _steady(plant, command, 60, OPTIONS)
+    assert held is not None
+    early, _ = _steady(plant, command, held + 1 + OPTIONS.min_rate_samples, OPTIONS)
+    slow = 0.84 * LIMITS.max_rate
+    assert achieved_limits(early, LIMITS, OPTIONS).max_rate == pytest.approx(slow)
+    before, _ = _steady(plant, command, held + OPTIONS.min_rate_samples, OPTIONS)
+    assert achieved_limits(before, LIMITS, OPTIONS).max_rate == LIMITS.max_rate
+    cautious = replace(OPTIONS, capped_margin=OPTIONS.saturated_margin, min_rate_samples=5)
+    late, _ = _steady(plant, command, 60, cautious)
+    assert achieved_limits(late, LIMITS, cautious).max_rate == LIMITS.max_rate
+
+
+def test_a_noisy_rate_sensor_uses_the_cautious_top_speed_rule():
+    """With a declared rate noise a noisy speed below the command is common. In the
+    closed loop on the ideal plant (the tests' four-wheel rover, the README's noise,
+    seed 1, the Ackermann transitions) the noise-free rule (2%, two samples) finds a
+    top speed the plant does not have, 0.073 rad/s of 0.2, and the run peaks at 1.3°;
+    the rule ``Coping`` takes with a declared rate noise (``saturated_margin``,
+    ``min_samples``) keeps the declared limits."""
+    from pathlib import Path
+
+    from icrsync_cli.core.coping import Coping
+    from icrsync_cli.core.model import SensorNoise
+    from icrsync_cli.core.registry import make_controller
+    from icrsync_cli.core.simulation import simulate
+    from icrsync_cli.inputs.config import load_sequence
+
+    root = Path(__file__).resolve().parent
+    seq, rover, _ = load_sequence(
+        root.parent / "sequences" / "transitions_ackermann.yaml",
+        rover_override=root / "rovers" / "four_wheel.yaml",
+    )
+    rover = replace(rover, sensors=SensorNoise(angle_noise=0.0087, rate_noise=0.005))
+    cautious = make_controller("sm", rover, seq.mode)
+    assert cautious.options.min_rate_samples == OPTIONS.min_samples
+    eager = Coping(cautious.inner, rover.steering, rover.controller.T, rate_noise=0.0)
+    runs = {}
+    for name, ctrl in (("cautious", cautious), ("eager", eager)):
+        s = simulate(rover, seq, ctrl, np.random.default_rng(1)).summary
+        runs[name] = (ctrl.limits.max_rate, s["steering_rmse_deg"]["max"])
+    assert runs["cautious"][0] == rover.steering.max_rate and runs["cautious"][1] < 0.5, runs
+    assert runs["eager"][0] < 0.5 * rover.steering.max_rate, runs

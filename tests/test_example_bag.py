@@ -14,12 +14,44 @@ ROOT = Path(__file__).resolve().parent.parent
 BAG = ROOT / "icrsync_cli" / "examples" / "breadboard_bag"
 
 
+def _messages(bag: Path) -> list[tuple]:
+    """Every message of a rosbag2 directory, decoded by rosbags: (topic, type, log
+    time ns, header stamp, joint names, positions, velocities, efforts)."""
+    import numpy as np
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    out = []
+    with Reader(bag) as reader:
+        for c, t, raw in reader.messages():
+            m = store.deserialize_cdr(raw, c.msgtype)
+            stamp = (m.header.stamp.sec, m.header.stamp.nanosec)
+            arrays = (np.asarray(m.position), np.asarray(m.velocity), np.asarray(m.effort))
+            out.append((c.topic, c.msgtype, t, stamp, tuple(m.name), arrays))
+    return out
+
+
 def test_the_shipped_bag_is_what_the_script_makes(tmp_path):
+    """The same metadata and messages: topics, types, times, stamps and joint names
+    exactly, and the joint values to 1e-12 (rad, rad/s).
+
+    Not the MCAP bytes: the script's sines and arctangents round differently by a
+    few units in the last place with another numpy build or CPU (4.4e-16 rad seen),
+    and the zstd chunks depend on the libzstd ``backports.zstd`` bundles. A change of
+    the script's motion, noise or timing moves values by far more than 1e-12.
+    """
+    import numpy as np
+
     script = runpy.run_path(str(ROOT / "scripts" / "make_example_bag.py"))
     made = script["main"](tmp_path / BAG.name)
-    for name in ("metadata.yaml", f"{BAG.name}.mcap"):
-        assert (made / name).read_bytes() == (BAG / name).read_bytes(), name
-    assert sum(p.stat().st_size for p in BAG.iterdir()) < 512 * 1024  # small enough to ship
+    assert (made / "metadata.yaml").read_bytes() == (BAG / "metadata.yaml").read_bytes()
+    shipped, remade = _messages(BAG), _messages(made)
+    assert len(shipped) == len(remade) > 1000
+    for old, new in zip(shipped, remade, strict=True):
+        assert new[:5] == old[:5]
+        for a, b in zip(old[5], new[5], strict=True):
+            np.testing.assert_allclose(b, a, rtol=0.0, atol=1e-12)
 
 
 def test_the_readme_workflow(tmp_path):

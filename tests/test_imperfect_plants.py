@@ -46,6 +46,11 @@ OTHER_PLANTS = {
         max_accel_scale=(1, 1, 0.82, 1, 1, 1, 1, 0.85), lag=0.08
     ),
     ("eight_wheel", "delay_rate"): Plant(delay=1, max_rate_scale=0.9),
+    # The two misses of the robustness table before the margin adaptation of ``sm``
+    # and the faster top-speed identification (peaks 0.533° for ``sm`` and 0.598° for
+    # ``to`` on the point turn).
+    ("four_wheel", "lag_delay"): Plant(lag=0.059, delay=1),
+    ("four_wheel", "delay_slow_rates"): Plant(delay=1, max_rate_scale=(0.84, 0.97, 0.96, 0.92)),
 }
 
 #: Cases that do not meet the thresholds yet, with what was measured (seed 0, noise
@@ -119,3 +124,34 @@ def test_clipping_stops_once_the_limits_are_learned(controller):
     naive = make_controller(controller, rover, seq.mode).inner  # plans with the declaration
     plain = simulate(rover, seq, naive, np.random.default_rng(0), keep_records=True)
     assert sum(r.saturated for r in plain.records if r.t >= half) > 0
+
+
+@pytest.mark.parametrize(
+    "rover_file", [None, ROVERS / "four_wheel.yaml", ROVERS / "eight_wheel.yaml"]
+)
+@pytest.mark.parametrize("sequence", list(SEQUENCES))
+def test_sm_keeps_its_small_margin_on_the_ideal_plant(sequence, rover_file):
+    """The tracking error that widens ``sm``'s margin (core/margins.py) stays under its
+    threshold when the plant is the declared one: the ideal plant's figures are those
+    of the 10% margin. A threshold below ``sm``'s own tracking error fails here."""
+    seq, rover, _ = load_sequence(SEQUENCES[sequence], rover_override=rover_file)
+    ctrl = make_controller("sm", rover, seq.mode)
+    simulate(rover, seq, ctrl, np.random.default_rng(0))
+    assert ctrl.margins.adaptations == []
+
+
+def test_sm_widens_its_margin_when_the_plant_lags():
+    """On a delayed, lagging plant the wheels fall behind where they were sent; ``sm``
+    switches to its safe margin early in the first transition. With the 10% margin
+    alone the point turn peaked at 0.533° (over the 0.5° goal): every wheel at its
+    acceleration limit leaves the synchronizing feedback no authority."""
+    rover_file = ROVERS / "four_wheel.yaml"
+    seq, rover, _ = load_sequence(SEQUENCES["point_turn"], rover_override=rover_file)
+    rover = replace(rover, plant=Plant(lag=0.059, delay=1))
+    ctrl = make_controller("sm", rover, seq.mode)
+    s = simulate(rover, seq, ctrl, np.random.default_rng(0)).summary
+    ((when, _),) = ctrl.margins.adaptations
+    assert when < seq.events[2].t  # before the second transition, where it peaked
+    fixed = make_controller("sm", rover, seq.mode, adapt_error=None)
+    plain = simulate(rover, seq, fixed, np.random.default_rng(0)).summary
+    assert plain["steering_rmse_deg"]["max"] > 0.5 >= s["steering_rmse_deg"]["max"]

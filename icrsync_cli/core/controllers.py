@@ -16,6 +16,7 @@ from . import kinematics as kin
 from .actuators import tracking_command
 from .control_types import ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
+from .margins import MarginAdapter
 from .model import POINT_TURN, Rover
 from .tracking import IcrTracker
 
@@ -357,6 +358,15 @@ class SMOptions:
         velocity after integrating (§II-A).
     margin : float
         Fraction of both limits held in reserve (docs/theory.md §4 suggests 10%).
+    safe_margin : float
+        The reserve once the tracking error has said the plant is not the model
+        (:mod:`.margins`): a wheel at its limit has no authority left to stay on the
+        ICR, so a slow, delayed or lagging unit needs more than 10%.
+    adapt_error : float or None
+        Moving-mean tracking error (estimated wheel angle minus where the previous
+        period sent it) that switches to ``safe_margin``, rad; None: never.
+    adapt_window : float
+        Time constant of that moving mean, s.
     braking : float
         Fraction of the (reduced) acceleration limit planned for braking onto the
         target (polygon variant only); the rest absorbs the ``g`` term.
@@ -371,6 +381,9 @@ class SMOptions:
 
     saturation: str = SATURATION_POLYGON
     margin: float = 0.1
+    safe_margin: float = 0.15
+    adapt_error: float | None = math.radians(0.04)
+    adapt_window: float = 0.4
     braking: float = 0.7
     estimator: bool = True
     fault_detection: bool = True
@@ -579,6 +592,18 @@ class SynchronizedController:
         self.observer: DriveObserver | None = None
         self._lam = np.linspace(0.0, 1.0, TRAVEL_SAMPLES)
         self._lookahead_T = np.array([k * self.T for k in LOOKAHEAD_STEPS])
+        self.margins = self._new_margins()
+
+    def _new_margins(self) -> MarginAdapter:
+        o = self.options
+        return MarginAdapter(
+            (o.margin, o.margin),
+            (o.safe_margin, o.safe_margin),
+            o.adapt_error,
+            o.adapt_window,
+            self.rover.n_wheels,
+            self.T,
+        )
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -586,6 +611,7 @@ class SynchronizedController:
         self.state, self.observer, self.tracker, self.active = loop_start(
             self.rover, self.chart, initial_angles, q, self.options, self.active
         )
+        self.margins = self._new_margins()
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -613,8 +639,12 @@ class SynchronizedController:
             x = track.x
             path = self._path_terms(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
             state = estimate = ChartState(self.chart, x[:2].copy(), x[2:].copy())
+            self.margins.observe(
+                kin.steering_angles(self.positions, x[:2], self.chart), self.active
+            )
         else:
             state = self.state
+            self.margins.observe(angle_now, self.active)
         all_active = bool(self.active.all())
         a, infeasible = self._acceleration(state, path, all_active)
         T = self.T
@@ -635,6 +665,7 @@ class SynchronizedController:
         qdot_next = np.array([qd0, qd1])
         plan = ChartState(self.chart, q_next, qdot_next)
         planned = kin.planned_angles(self.positions, q_next, self.chart, angle_now, self.limits)
+        self.margins.sent(planned)
         # A deactivated wheel keeps following the plan, so that one which recovers
         # can agree with the estimate again (a blocked one cannot).
         rate = tracking_command(
@@ -711,8 +742,9 @@ class SynchronizedController:
             all_active = bool(active.all())
         P = self.positions if all_active else self.positions[active]
         J, g = kin.jacobian_and_second_order(P, q, qdot, self.chart)
-        A = (1.0 - self.options.margin) * self.limits.max_accel
-        Om = (1.0 - self.options.margin) * self.limits.max_rate
+        rate_margin, accel_margin = self.margins.margins
+        A = (1.0 - accel_margin) * self.limits.max_accel
+        Om = (1.0 - rate_margin) * self.limits.max_rate
         v_des = self.gains.kv * field
         if self.options.saturation == SATURATION_PAPER:
             return paper_saturation(J, g, self.gains.ka * (v_des - qdot), A)
@@ -788,7 +820,7 @@ class SynchronizedController:
         """The paper's post-hoc speed scaling (§II-A): exact since eq. 3 is linear."""
         J = kin.jacobian(self.positions[self.active], q, self.chart)
         peak = float(np.max(np.abs(J @ qdot)))
-        Om = (1.0 - self.options.margin) * self.limits.max_rate
+        Om = (1.0 - self.margins.margins[0]) * self.limits.max_rate
         return qdot * (Om / peak) if peak > Om else qdot
 
 

@@ -54,7 +54,17 @@ class CopingOptions:
         A period counts as acceleration-saturated when the acting command asked for a
         rate change above ``(1 + saturated_margin) A T``.
     min_samples : int
-        Saturated periods of a wheel before its achieved limit is used.
+        Saturated periods of a wheel before its achieved acceleration is used.
+    capped_margin : float
+        A period counts as rate-capped when the acting command asked for more than
+        ``1 + capped_margin`` times the speed the wheel holds.
+    min_rate_samples : int
+        Rate-capped periods of a wheel before its achieved top speed is used (a speed
+        held below the command is clear evidence, and every period at it costs the
+        others ``(command - held) T`` of synchronization). Both this and
+        ``capped_margin`` hold for a noise-free rate sensor; with a noisy one
+        (``Coping``'s ``rate_noise`` > 0) a noisy "held" speed below the command is
+        common, so there the rule is ``saturated_margin`` and ``min_samples``.
     change : float
         Relative drop of the slowest wheel's limit that makes the controller adapt.
     floor : float
@@ -68,6 +78,8 @@ class CopingOptions:
     min_excitation: float = 0.05
     saturated_margin: float = 0.05
     min_samples: int = 5
+    capped_margin: float = 0.02
+    min_rate_samples: int = 2
     change: float = 0.05
     floor: float = 0.3
 
@@ -183,7 +195,7 @@ def _achieved(ident, command, r0, r1, ok, limits, T, options) -> Identification:
     )
     accel = np.where(saturated, change * np.sign(demand) / T, 0.0)
     # Top speed: the command asked for more than the wheel holds, and it holds still.
-    capped = (np.abs(command) > (1.0 + options.saturated_margin) * np.abs(r1)) & (
+    capped = (np.abs(command) > (1.0 + options.capped_margin) * np.abs(r1)) & (
         np.abs(change) <= 0.1 * step
     )
     capped &= np.abs(r1) > 0.5 * limits.max_rate
@@ -209,7 +221,7 @@ def achieved_limits(
     """The limits every wheel is known to reach: the slowest wheel's, at most declared."""
     floor = options.floor
     accel = np.where(ident.accel_count >= options.min_samples, ident.accel_max, np.inf)
-    rate = np.where(ident.rate_count >= options.min_samples, ident.rate_max, np.inf)
+    rate = np.where(ident.rate_count >= options.min_rate_samples, ident.rate_max, np.inf)
     a = float(np.clip(accel.min(), floor * declared.max_accel, declared.max_accel))
     r = float(np.clip(rate.min(), floor * declared.max_rate, declared.max_rate))
     return replace(declared, max_rate=r, max_accel=a)
@@ -258,6 +270,8 @@ class Coping:
         The declared limits.
     T : float
         Control period, s.
+    rate_noise : float
+        The declared 1-sigma noise of the measured rates (``Rover.sensors``), rad/s.
     options : CopingOptions, optional
     """
 
@@ -266,6 +280,7 @@ class Coping:
         inner: Controller,
         limits: SteeringLimits,
         T: float,
+        rate_noise: float = 0.0,
         options: CopingOptions | None = None,
     ) -> None:
         self.inner = inner
@@ -273,7 +288,14 @@ class Coping:
         self.declared = limits
         self.limits = limits
         self.T = T
-        self.options = options or CopingOptions()
+        o = options or CopingOptions()
+        if rate_noise > 0.0:
+            o = replace(
+                o,
+                capped_margin=o.saturated_margin,
+                min_rate_samples=o.min_samples,
+            )
+        self.options = o
 
     def __getattr__(self, name: str):
         # Inspection (tests, the bench) reads the wrapped controller's state.

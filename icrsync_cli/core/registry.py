@@ -29,7 +29,7 @@ def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller
             inner = SynchronizedController(rover, mode, SMOptions(**options))
         else:
             inner = TimeOptimalController(rover, mode, TOOptions(**options))
-        return Coping(inner, rover.steering, rover.controller.T)
+        return Coping(inner, rover.steering, rover.controller.T, rover.sensors.rate_noise)
     if name == "ss":
         return StopSteerController(rover, mode, SSOptions(**options))
     if name == "nm":

@@ -34,8 +34,8 @@ from .controllers import (
     project_to_polygon,
 )
 from .estimation import DriveObserver
+from .margins import MarginAdapter
 from .model import Rover, SteeringLimits
-from .to_margins import MarginAdapter
 from .to_options import TOOptions
 from .to_plan import Plan, hold_plan, plan_transition
 from .to_search import brake_leg
@@ -92,6 +92,18 @@ def offset_step(
     a, _ = project_to_polygon(a_des, G, h)
     v_next = v + T * a
     return o + 0.5 * T * (v + v_next), v_next
+
+
+def to_margins(options: TOOptions, n_wheels: int, T: float) -> MarginAdapter:
+    """``to``'s margins: the small ones of ``options``, the safe ones on a lagging plant."""
+    return MarginAdapter(
+        (options.rate_margin, options.accel_margin),
+        (options.safe_rate_margin, options.safe_accel_margin),
+        options.adapt_error,
+        options.adapt_window,
+        n_wheels,
+        T,
+    )
 
 
 class TimeOptimalController:
@@ -156,7 +168,7 @@ class TimeOptimalController:
         self._since_drift = math.inf
         self.route = kin.ROUTE_NEAREST
         self._offset = (np.zeros(2), np.zeros(2))
-        self.margins = MarginAdapter(self.options, rover.n_wheels, self.T)
+        self.margins = to_margins(self.options, rover.n_wheels, self.T)
 
     # -- interface ---------------------------------------------------------
     def reset(self, initial_angles: np.ndarray, target: Target) -> None:
@@ -187,7 +199,7 @@ class TimeOptimalController:
         self._commanded = q
         self._sent = self.state
         self.plans = []
-        self.margins = MarginAdapter(self.options, self.rover.n_wheels, self.T)
+        self.margins = to_margins(self.options, self.rover.n_wheels, self.T)
         self.set_target(target)
 
     def set_target(self, target: Target) -> None:
@@ -285,8 +297,9 @@ class TimeOptimalController:
     # -- internals ---------------------------------------------------------
     @property
     def _options(self) -> TOOptions:
-        """The options with the margins in force (:mod:`.to_margins`)."""
-        return self.margins.planning_options()
+        """The options with the margins in force (:mod:`.margins`)."""
+        o = self.options
+        return o.with_margins(*self.margins.margins) if self.margins.adapted else o
 
     def _remaining(self) -> float:
         """Time left on the plan being executed, s (0 once it has ended)."""

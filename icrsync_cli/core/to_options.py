@@ -20,7 +20,7 @@ class TOOptions:
     ----------
     rate_margin : float
         Fraction of ``Omega_max`` held in reserve by the plan while the measured
-        tracking error stays small (:mod:`.to_margins`).
+        tracking error stays small (:mod:`.margins`).
     accel_margin : float
         Fraction of ``A_max`` held in reserve by the plan, likewise. The reserve
         absorbs the segment-wise constant ``λ̈`` of the timing law between grid
