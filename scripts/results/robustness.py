@@ -30,6 +30,9 @@ ROVERS = ROOT / "tests" / "rovers"
 GOAL_DEG = (0.1, 0.5, 0.5)
 RANDOM_SEED = 2026
 RANDOM_PER_ROVER = 4
+#: A wider sample of the same class, reported as counts and misses only.
+WIDE_SEED = 7
+WIDE_PER_ROVER = 20
 
 
 def _plants():
@@ -62,11 +65,17 @@ def _plants():
         ),
         ("eight_wheel", "delay 1, rate 0.9", {"delay": 1, "max_rate_scale": 0.9}),
     ]
-    rng = np.random.default_rng(RANDOM_SEED)
-    for rover, wheels in (("exomars", 6), ("four_wheel", 4), ("eight_wheel", 8)):
-        for _ in range(RANDOM_PER_ROVER):
-            cases.append((rover, *_random_plant(rng, wheels)))
-    return cases
+    return cases + _random_plants(RANDOM_SEED, RANDOM_PER_ROVER)
+
+
+def _random_plants(seed: int, per_rover: int) -> list:
+    """``per_rover`` random plants on each of the three rovers, from one generator."""
+    rng = np.random.default_rng(seed)
+    return [
+        (rover, *_random_plant(rng, wheels))
+        for rover, wheels in (("exomars", 6), ("four_wheel", 4), ("eight_wheel", 8))
+        for _ in range(per_rover)
+    ]
 
 
 def _random_plant(rng: np.random.Generator, wheels: int) -> tuple[str, dict]:
@@ -126,26 +135,27 @@ def _cell(r: dict) -> str:
 _RESULTS: dict = {}
 
 
-def _results() -> dict:
+def _results(plants: list) -> dict:
     """Every case's figures, simulated once per invocation on two processes."""
-    if _RESULTS:
-        return _RESULTS
     cases = [
         (rover, label, kw, controller, sequence)
-        for rover, label, kw in _plants()
+        for rover, label, kw in plants
         for controller in ("sm", "to")
         for sequence in TABLE_I
+        if (rover, label, controller, sequence) not in _RESULTS
     ]
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_one, cases, chunksize=2))
-    _RESULTS.update({c[:2] + c[3:]: r for c, r in zip(cases, results, strict=True)})
+    if cases:
+        with ProcessPoolExecutor(max_workers=2) as pool:
+            results = list(pool.map(_one, cases, chunksize=2))
+        _RESULTS.update({c[:2] + c[3:]: r for c, r in zip(cases, results, strict=True)})
     return _RESULTS
 
 
-def _table() -> tuple[list[list[str]], dict, list[str]]:
-    by_case = _results()
+def _table(plants: list | None = None) -> tuple[list[list[str]], dict, list[str]]:
+    plants = _plants() if plants is None else plants
+    by_case = _results(plants)
     rows, met, misses = [], {"sm": 0, "to": 0}, []
-    for rover, label, _ in _plants():
+    for rover, label, _ in plants:
         for controller in ("sm", "to"):
             cells = [by_case[(rover, label, controller, q)] for q in TABLE_I]
             met[controller] += sum(_meets(r) for r in cells)
@@ -190,6 +200,16 @@ def summary(ctx) -> str:
         f"issue's seven, four on the tests' 4- and 8-wheel rovers and {3 * RANDOM_PER_ROVER} "
         f"drawn at random from the same class, each on both Table I sequences, `sm` meets "
         f"the goal ({_goal()}) in {met['sm']} of {per} cases and `to` in {met['to']} of {per}."
+    )
+    if misses:
+        text += " The cases that miss it: " + "; ".join(misses) + "."
+    wide = _random_plants(WIDE_SEED, WIDE_PER_ROVER)
+    _, met, misses = _table(wide)
+    per = len(wide) * len(TABLE_I)
+    text += (
+        f"\n\nOn a wider sample of the same class, {len(wide)} plants drawn the same way "
+        f"(seed {WIDE_SEED}, {WIDE_PER_ROVER} on each rover), `sm` meets the goal in "
+        f"{met['sm']} of {per} cases and `to` in {met['to']} of {per}."
     )
     if misses:
         text += " The cases that miss it: " + "; ".join(misses) + "."
