@@ -36,7 +36,10 @@ class TOOptions:
         The margins once the tracking error has said the plant lags, fractions of
         ``Omega_max`` and ``A_max``: the reserve that lets each wheel catch up with
         the plan (eq. 9's ramp-then-hold end speed lags a smoothly accelerating
-        plan) and the offset loop room to act.
+        plan) and the offset loop room to act. 20% of ``A_max``: a unit whose
+        acceleration is up to 18% below the declared one is never asked for more
+        than the declared ramp, so ``Coping`` cannot learn it, and 10% left it
+        saturated for most of a transition (README, "How sm and to cope").
     grid : int
         Segments of the final timing-law grid.
     coarse_grid : int
@@ -90,7 +93,7 @@ class TOOptions:
     adapt_error: float | None = math.radians(0.12)
     adapt_window: float = 0.4
     safe_rate_margin: float = 0.05
-    safe_accel_margin: float = 0.1
+    safe_accel_margin: float = 0.2
 
     def __post_init__(self) -> None:
         if self.adapt_window <= 0.0:
