@@ -170,9 +170,10 @@ def test_a_noisy_rate_sensor_uses_the_cautious_top_speed_rule():
     """With a declared rate noise a noisy speed below the command is common. In the
     closed loop on the ideal plant (the tests' four-wheel rover, the README's noise,
     seed 1, the Ackermann transitions) the noise-free rule (2%, two samples) finds a
-    top speed the plant does not have, 0.073 rad/s of 0.2, and the run peaks at 1.3°;
-    the rule ``Coping`` takes with a declared rate noise (``saturated_margin``,
-    ``min_samples``) keeps the declared limits."""
+    top speed the plant does not have, 0.06 rad/s of 0.2, and the run peaks at 1.35°;
+    the rule ``make_controller`` takes with a declared rate noise
+    (``CopingOptions.for_rate_noise``: ``saturated_margin``, ``min_samples``) keeps
+    the declared limits and peaks at 0.02°."""
     from pathlib import Path
 
     from icrsync_cli.core.coping import Coping
@@ -189,10 +190,10 @@ def test_a_noisy_rate_sensor_uses_the_cautious_top_speed_rule():
     rover = replace(rover, sensors=SensorNoise(angle_noise=0.0087, rate_noise=0.005))
     cautious = make_controller("sm", rover, seq.mode)
     assert cautious.options.min_rate_samples == OPTIONS.min_samples
-    eager = Coping(cautious.inner, rover.steering, rover.controller.T, rate_noise=0.0)
+    eager = Coping(cautious.inner, rover.steering, rover.controller.T, CopingOptions())
     runs = {}
     for name, ctrl in (("cautious", cautious), ("eager", eager)):
         s = simulate(rover, seq, ctrl, np.random.default_rng(1)).summary
         runs[name] = (ctrl.limits.max_rate, s["steering_rmse_deg"]["max"])
     assert runs["cautious"][0] == rover.steering.max_rate and runs["cautious"][1] < 0.5, runs
-    assert runs["eager"][0] < 0.5 * rover.steering.max_rate, runs
+    assert runs["eager"][0] < 0.5 * rover.steering.max_rate and runs["eager"][1] > 0.5, runs

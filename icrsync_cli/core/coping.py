@@ -62,9 +62,8 @@ class CopingOptions:
         Rate-capped periods of a wheel before its achieved top speed is used (a speed
         held below the command is clear evidence, and every period at it costs the
         others ``(command - held) T`` of synchronization). Both this and
-        ``capped_margin`` hold for a noise-free rate sensor; with a noisy one
-        (``Coping``'s ``rate_noise`` > 0) a noisy "held" speed below the command is
-        common, so there the rule is ``saturated_margin`` and ``min_samples``.
+        ``capped_margin`` suit a noise-free rate sensor; for a noisy one see
+        :meth:`for_rate_noise`.
     change : float
         Relative drop of the slowest wheel's limit that makes the controller adapt.
     floor : float
@@ -82,6 +81,20 @@ class CopingOptions:
     min_rate_samples: int = 2
     change: float = 0.05
     floor: float = 0.3
+
+    @classmethod
+    def for_rate_noise(cls, rate_noise: float) -> CopingOptions:
+        """The defaults for a rate sensor of declared 1-sigma noise ``rate_noise``, rad/s.
+
+        With a noisy sensor a noisy "held" speed below the command is common, and the
+        quick top-speed rule would learn a top speed the plant does not have
+        (tests/test_coping.py), so there a top speed needs what an acceleration
+        needs: ``saturated_margin`` and ``min_samples``.
+        """
+        o = cls()
+        if rate_noise > 0.0:
+            o = replace(o, capped_margin=o.saturated_margin, min_rate_samples=o.min_samples)
+        return o
 
 
 @dataclass(frozen=True)
@@ -270,9 +283,9 @@ class Coping:
         The declared limits.
     T : float
         Control period, s.
-    rate_noise : float
-        The declared 1-sigma noise of the measured rates (``Rover.sensors``), rad/s.
     options : CopingOptions, optional
+        Default ``CopingOptions()`` (a noise-free rate sensor); see
+        :meth:`CopingOptions.for_rate_noise`.
     """
 
     def __init__(
@@ -280,7 +293,6 @@ class Coping:
         inner: Controller,
         limits: SteeringLimits,
         T: float,
-        rate_noise: float = 0.0,
         options: CopingOptions | None = None,
     ) -> None:
         self.inner = inner
@@ -288,14 +300,7 @@ class Coping:
         self.declared = limits
         self.limits = limits
         self.T = T
-        o = options or CopingOptions()
-        if rate_noise > 0.0:
-            o = replace(
-                o,
-                capped_margin=o.saturated_margin,
-                min_rate_samples=o.min_samples,
-            )
-        self.options = o
+        self.options = options or CopingOptions()
 
     def __getattr__(self, name: str):
         # Inspection (tests, the bench) reads the wrapped controller's state.

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from .control_types import Controller
 from .controllers import NaiveController, SMOptions, SynchronizedController
-from .coping import Coping
+from .coping import Coping, CopingOptions
 from .model import Rover
 from .stop_steer import SSOptions, StopSteerController
 from .to_controller import TimeOptimalController
@@ -29,7 +29,8 @@ def make_controller(name: str, rover: Rover, mode: str, **options) -> Controller
             inner = SynchronizedController(rover, mode, SMOptions(**options))
         else:
             inner = TimeOptimalController(rover, mode, TOOptions(**options))
-        return Coping(inner, rover.steering, rover.controller.T, rover.sensors.rate_noise)
+        options = CopingOptions.for_rate_noise(rover.sensors.rate_noise)
+        return Coping(inner, rover.steering, rover.controller.T, options)
     if name == "ss":
         return StopSteerController(rover, mode, SSOptions(**options))
     if name == "nm":
