@@ -377,9 +377,15 @@ def run(
         log_format=log_format,
     )
     _check_budget(sequence, request, max_log_bytes)
-    with _graceful_stop() as stop, _user_errors(ctx):
+    with (
+        _graceful_stop() as stop,
+        _user_errors(ctx),
+        Progress(_periods(request), "periods") as bar,  # erased before any error line
+    ):
         try:
-            result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
+            result = execute(
+                request, should_stop=stop, on_period=bar.reach, max_log_bytes=max_log_bytes
+            )
         except NonFiniteError as err:
             where = f"{out} was left as it was" if replaces else f"the log up to then is in {out}"
             _fail(f"{sequence}: {err}; {where}")
@@ -392,6 +398,13 @@ def run(
     if stop():
         click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)
         sys.exit(stop.exit_code)
+
+
+def _periods(request) -> int:
+    """Controller periods of a run (the progress line's total)."""
+    from .core.model import period_count
+
+    return period_count(request.sequence.duration, request.rover.controller.T)
 
 
 def _controller_options(
@@ -929,8 +942,14 @@ def rerun(ctx, log, out, max_log_bytes):
             f"icrsync: warning: {log} was written by icrsync {meta_version}, this is {__version__}",
             err=True,
         )
-    with _graceful_stop() as stop, _user_errors(ctx):
-        result = execute(request, should_stop=stop, max_log_bytes=max_log_bytes)
+    with (
+        _graceful_stop() as stop,
+        _user_errors(ctx),
+        Progress(_periods(request), "periods") as bar,  # erased before any error line
+    ):
+        result = execute(
+            request, should_stop=stop, on_period=bar.reach, max_log_bytes=max_log_bytes
+        )
     if stop():
         # As `run` does: a signal is always one line, naming what the log holds.
         click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)

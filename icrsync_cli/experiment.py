@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .core.model import Rover, Sequence
+from .core.model import Rover, Sequence, period_count
 from .core.registry import make_controller
 from .core.simulation import RunResult, simulate
 from .logs.recording import FoxgloveChannels, MessageRecorder, run_metadata
@@ -145,7 +145,7 @@ def execute(
     rover, sequence = request.rover, request.sequence
     controller = make_controller(request.controller, rover, sequence.mode, **request.options)
     rng = np.random.default_rng(request.seed)
-    total = int(round(sequence.duration / rover.controller.T))
+    total = period_count(sequence.duration, rover.controller.T)
 
     def run(sink):
         done = [0]

@@ -51,6 +51,18 @@ class Progress:
         self._write(f"{_ERASE}{self.label}  [{bar}]  {self.pos}/{self.total}")
         self._shown = True
 
+    def reach(self, done: int, total: int | None = None) -> None:
+        """Move to ``done`` steps, redrawing only when the bar has moved by 1/200 of it.
+
+        The per-period callback of a run (``on_period(done, total)``): a long run has
+        millions of periods, and a redraw for each would cost more than some periods.
+        """
+        if total is not None:
+            self.total = int(total)
+        step = max(self.total // 200, 1)
+        if done >= self.total or done - self.pos >= step:
+            self.update(done - self.pos)
+
     def clear(self) -> None:
         """Erase the line, if one was drawn."""
         if self._shown:

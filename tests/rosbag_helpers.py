@@ -75,11 +75,22 @@ def independent_fit(positions: np.ndarray, angles: np.ndarray, n0: np.ndarray):
     def residual(n):
         return np.append(folded(n), np.dot(n, n) - 1.0)
 
+    def jacobian(n):
+        # s = atan2(a, b), a = w_x n_z - n_x, b = n_y - w_y n_z; the fold has slope 1.
+        nx, ny, nz = n
+        a = positions[:, 0] * nz - nx
+        b = ny - positions[:, 1] * nz
+        r2 = a * a + b * b
+        rows = np.stack([-b, -a, b * positions[:, 0] + a * positions[:, 1]], axis=1)
+        return np.vstack([rows / r2[:, None], 2.0 * n])
+
     best = None
     for start in (n0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])):
         # MINPACK's Levenberg-Marquardt: the same minimum as the default trust region
         # (to 1e-16 in RMSE), at a fraction of its Python overhead on 7 residuals.
-        sol = least_squares(residual, start, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        sol = least_squares(
+            residual, start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15
+        )
         r = folded(sol.x)
         if best is None or r @ r < best[1]:
             best = (sol.x, float(r @ r))

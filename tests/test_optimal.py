@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from icrsync_cli.core import kinematics as kin
@@ -189,6 +189,80 @@ def test_timing_law_respects_limits_on_random_monotone_paths(case):
     assert np.all(np.diff(profile.t) > 0.0)
     assert profile.lamdot[-1] == 0.0 and profile.lamdot[0] == 0.0
     assert profile.total_time >= 0.97 * rest_to_rest_time(ds, LIMITS)
+
+
+def _lp_controllable_sets(sp, ss, lam, omega, acc, x_end=0.0):
+    """The controllable sets of the TOPP, stage by stage, as linear programs in (x, u).
+
+    Straight from the problem of ``time_optimal_profile``'s docstring, not from its
+    (m, half) rows: K_K = {0}; K_k = {x >= 0 : |s'_k| sqrt(x) <= Ω,
+    |s''_k x + s'_k u| <= A, |s''_{k+1} (x + 2Δu) + s'_{k+1} u| <= A for every wheel,
+    x + 2Δu in K_{k+1}}, from K_K = {x_end}. Returns (lo, hi) per grid point, or None
+    once a set is empty.
+    """
+    from scipy.optimize import linprog
+
+    K = lam.size - 1
+    lo, hi = [x_end], [x_end]
+    for k in range(K - 1, -1, -1):
+        two = 2.0 * (lam[k + 1] - lam[k])
+        rows = []
+        for i in range(sp.shape[1]):
+            a0, b0 = ss[k, i], sp[k, i]
+            a1, b1 = ss[k + 1, i], sp[k + 1, i] + two * ss[k + 1, i]
+            rows += [[a0, b0], [-a0, -b0], [a1, b1], [-a1, -b1]]
+        bounds_rhs = [acc] * len(rows)
+        rows += [[1.0, two], [-1.0, -two]]  # x + 2Δu within K_{k+1}
+        bounds_rhs += [hi[-1], -lo[-1]]
+        peak = np.abs(sp[k]).max()
+        x_top = (omega / peak) ** 2 if peak > 0 else None
+        ends = []
+        for sense in (1.0, -1.0):
+            res = linprog(
+                [sense, 0.0],
+                A_ub=np.array(rows),
+                b_ub=np.array(bounds_rhs),
+                bounds=[(0.0, x_top), (None, None)],
+                method="highs",
+            )
+            if res.status != 0:
+                return None
+            ends.append(res.x[0])
+        lo.append(ends[0])
+        hi.append(ends[1])
+    return np.array(lo[::-1]), np.array(hi[::-1])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(2, 6),
+    st.integers(1, 3),
+    st.integers(0, 2**32 - 1),
+    st.floats(1.0, 80.0),
+    st.sampled_from([0.0, 0.05, 0.3]),
+)
+def test_controllable_sets_are_the_linear_programs_they_stand_for(
+    K, n, seed, curvature, lamdot_end
+):
+    """The backward pass (TOPP-RA's controllable sets) against one LP per stage, on
+    random rows, strongly curved ones among them: ``s''`` up to 80 times ``s'`` makes
+    ``1 + 2Δ m`` negative, the case in which a row bounds ``x`` the other way; and
+    with a moving end, where the lower bounds leave 0."""
+    rng = np.random.default_rng(seed)
+    lam = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.05, 0.95, K - 1)]))
+    assume(np.all(np.diff(lam) > 0.02))
+    sp = rng.uniform(-1.0, 1.0, (K + 1, n))
+    ss = rng.uniform(-curvature, curvature, (K + 1, n)) * np.abs(sp).max()
+    profile = time_optimal_profile(sp, ss, lam, 0.16, 0.0302, lamdot_end=lamdot_end)
+    # The end speed, lowered to what the limits allow there, is the last set.
+    reference = _lp_controllable_sets(sp, ss, lam, 0.16, 0.0302, float(profile.x_hi[-1]))
+    assume(reference is not None)
+    # (The forward pass may still stall at rest inside a set, an infinite time; the
+    # sets are what is checked here.)
+    lo, hi = reference
+    scale = max(1.0, float(np.max(hi)))
+    assert np.allclose(profile.x_hi, hi, rtol=1e-7, atol=1e-9 * scale)
+    assert np.allclose(profile.x_lo, lo, rtol=1e-7, atol=1e-9 * scale)
 
 
 # ---------------------------------------------------------------------------

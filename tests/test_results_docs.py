@@ -52,9 +52,15 @@ def test_splice_restores_a_tampered_block():
     assert results.splice(text.replace(body, "hand-typed 1.23°\n", 1)) == text
 
 
+@pytest.fixture(scope="module")
+def shared_runs(tmp_path_factory):
+    """One cache of runs for the fast sections, as one make_results invocation has."""
+    return results.Context(tmp_path_factory.mktemp("results-logs"))
+
+
 @pytest.mark.parametrize("name", sorted(n for n, s in SECTIONS.items() if s.cost == "fast"))
-def test_fast_sections_regenerate_to_their_files(name):
-    built = results.build([name])[name]
+def test_fast_sections_regenerate_to_their_files(name, shared_runs):
+    built = results.build([name], shared_runs)[name]
     assert built == results.generated_path(name).read_text(encoding="utf-8"), (
         f"docs/generated/{name}.md is stale: run python scripts/make_results.py --only {name}"
     )

@@ -59,10 +59,16 @@ def wrap_axis(angle: np.ndarray | float) -> np.ndarray:
         Same shape, rad, in ``[-pi/2, pi/2)``.
     """
     a = np.asarray(angle, dtype=float)
-    r = a - math.pi * np.floor(a / math.pi + 0.5)
-    # a / pi rounds: within an ulp of -pi/2 the floor can miss by one.
-    r = np.where(r < -HALF_PI, r + math.pi, r)
-    return np.where(r >= HALF_PI, r - math.pi, r)
+    r = np.asarray(a - math.pi * np.floor(a / math.pi + 0.5))
+    # a / pi rounds: within an ulp of -pi/2 the floor can miss by one. (Rare: test
+    # before correcting, this runs a score of times a period.)
+    low = r < -HALF_PI
+    if low.any():
+        r = np.where(low, r + math.pi, r)
+    high = r >= HALF_PI
+    if high.any():
+        r = np.where(high, r - math.pi, r)
+    return r
 
 
 def axis_angle_near(angle: np.ndarray | float, reference: np.ndarray | float) -> np.ndarray:

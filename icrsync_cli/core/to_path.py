@@ -272,11 +272,10 @@ def path_problem(
     if np.any(near):
         i = int(np.flatnonzero(np.any(near, axis=0))[0])
         return f"the ICR passes within {wheel_margin:g} m of wheel {i}"
-    sign = np.where(np.abs(W) < 1e-12, 0.0, np.sign(W))
-    for i in range(W.shape[1]):
-        nzs = sign[:, i][sign[:, i] != 0.0]
-        if nzs.size and np.any(nzs != nzs[0]):
-            return f"the path crosses the frontier of wheel {i}"
+    # A wheel whose W takes both signs (|W| < 1e-12 counts as neither) crosses.
+    crossing = np.any(W >= 1e-12, axis=0) & np.any(W <= -1e-12, axis=0)
+    if np.any(crossing):
+        return f"the path crosses the frontier of wheel {int(np.flatnonzero(crossing)[0])}"
     if reference is None:
         bad = ~kin.axis_in_range(s, limits)
     else:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -178,13 +179,22 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
     half = a_max / bf
     # Each unordered pair once: (m_i - m_j) x <= h_i + h_j binds for the larger m (a
     # (S, R, R) array of both orders costs three times more).
-    i, j = np.triu_indices(m.shape[1], 1)
+    i, j = _pairs(m.shape[1])
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         pair = (half[:, i] + half[:, j]) / np.abs(m[:, i] - m[:, j])
     x_cap = np.min(pair, axis=1, initial=np.inf)
     with np.errstate(divide="ignore", over="ignore"):
         lone = np.where(zero & (np.abs(alpha) > 0.0), a_max / np.abs(alpha), np.inf)
     return m, half, np.minimum(x_cap, lone.min(axis=1))
+
+
+@lru_cache(maxsize=32)
+def _pairs(rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(rows, 1)``, built once per size (it cost a tenth of a TOPP)."""
+    i, j = np.triu_indices(rows, 1)
+    i.flags.writeable = False
+    j.flags.writeable = False
+    return i, j
 
 
 def _limit_curves(sp: np.ndarray, ss: np.ndarray, two_d: np.ndarray, omega_max, a_max):
@@ -224,31 +234,53 @@ def _controllable_sets(m, half, two_d, x_max, x_end: float):
     c = np.where(np.abs(c) < 1e-15, 1e-15, c)
     ic = 1.0 / c
     w = two_d[:, None] * half
-    x_lo = np.zeros(K + 1)
-    x_hi = np.zeros(K + 1)
     feasible = True
-    x_lo[K] = x_hi[K] = x_end
     lo, hi = x_end, x_end
-    # Plain Python floats: N is small, and per-element numpy calls would dominate.
+    lo_l, hi_l = [x_end], [x_end]
+    # Plain Python floats and lists: N is small, and per-element numpy calls would
+    # dominate (``map``-based reductions were slower still).
     w_rows, ic_rows, xm = w.tolist(), ic.tolist(), x_max.tolist()
+    positive = np.all(ic > 0.0, axis=1).tolist()
     for k in range(K - 1, -1, -1):
-        new_lo, new_hi = 0.0, xm[k]
-        for wi, ci in zip(w_rows[k], ic_rows[k], strict=True):
-            a = (lo - wi) * ci
-            b = (hi + wi) * ci
-            if ci < 0.0:
-                a, b = b, a
-            if a > new_lo:
-                new_lo = a
-            if b < new_hi:
-                new_hi = b
+        if lo == 0.0 and positive[k]:
+            # Every (lo - w) ic <= 0 (w >= 0): the lower bound stays 0.
+            new_lo = 0.0
+            new_hi = _upper_bound(hi, w_rows[k], ic_rows[k], xm[k])
+        else:
+            new_lo, new_hi = _stage_bounds(lo, hi, w_rows[k], ic_rows[k], xm[k])
         if new_lo > new_hi:
             if new_lo > new_hi + _SET_TOL * max(1.0, abs(new_hi)) + 1e-300:
                 feasible = False
             new_lo = new_hi = max(0.0, min(new_lo, new_hi))
         lo, hi = new_lo, new_hi
-        x_lo[k], x_hi[k] = lo, hi
-    return x_lo, x_hi, feasible
+        lo_l.append(lo)
+        hi_l.append(hi)
+    return np.array(lo_l[::-1]), np.array(hi_l[::-1]), feasible
+
+
+def _upper_bound(hi: float, w_k: list, ic_k: list, xm_k: float) -> float:
+    """``min(xm_k, min_i (hi + w_i) ic_i)``: one stage's upper bound, all ``c_i > 0``."""
+    new_hi = xm_k
+    for wi, ci in zip(w_k, ic_k, strict=True):
+        b = (hi + wi) * ci
+        if b < new_hi:
+            new_hi = b
+    return new_hi
+
+
+def _stage_bounds(lo: float, hi: float, w_k: list, ic_k: list, xm_k: float):
+    """One stage's bounds ``(new_lo, new_hi)`` of the backward pass, any sign of ``c``."""
+    new_lo, new_hi = 0.0, xm_k
+    for wi, ci in zip(w_k, ic_k, strict=True):
+        a = (lo - wi) * ci
+        b = (hi + wi) * ci
+        if ci < 0.0:
+            a, b = b, a
+        if a > new_lo:
+            new_lo = a
+        if b < new_hi:
+            new_hi = b
+    return new_lo, new_hi
 
 
 def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
@@ -257,11 +289,10 @@ def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
     Returns ``x = λ̇²`` (K+1,) from ``x_start``, 1/s².
     """
     K = two_d.size
-    x = np.empty(K + 1)
-    x[0] = x_start
     top_rows, cap_rows = m.tolist(), half.tolist()
     lo_l, hi_l, two_l = x_lo.tolist(), x_hi.tolist(), two_d.tolist()
     xk = float(x_start)
+    x = [xk]
     for k in range(K):
         u = (hi_l[k + 1] - xk) / two_l[k]
         for mi, hi_i in zip(top_rows[k], cap_rows[k], strict=True):
@@ -270,8 +301,8 @@ def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
                 u = ui
         u = max(u, (lo_l[k + 1] - xk) / two_l[k])  # only binds when infeasible
         xk = max(0.0, xk + two_l[k] * u)
-        x[k + 1] = xk
-    return x
+        x.append(xk)
+    return np.array(x)
 
 
 def _checked_inputs(s_prime, s_second, lam_grid, omega_max: float, a_max: float):

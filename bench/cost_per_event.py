@@ -1,0 +1,95 @@
+"""CPU per event of long event sequences (issue 11), and one long `to` run end to end.
+
+Usage::
+
+    python bench/cost_per_event.py [--events 10,40,100,1000] [--cli]
+
+The sequence is the one of ``tests/test_cost.py``: n point-turn events 3 s apart on
+the ExoMars rover, cycling through (0, 0), (1, 0), (-1, 0.2), (0.5, -0.2), (2, 0.1),
+so that every event replans mid-transition, lasting 3 n s. The figure is the CPU
+seconds (``time.process_time``) of ``simulate`` with one BLAS thread, the median of
+3 runs (one run from 1,000 events on). ``--cli`` also times ``icrsync run
+--controller to`` on the 1,000-event sequence as a subprocess, log included (wall
+seconds), which is what issue 11 bounds. Nothing here asserts on time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from threadpoolctl import threadpool_limits
+
+from icrsync_cli.core.registry import make_controller
+from icrsync_cli.core.simulation import simulate
+from icrsync_cli.inputs.config import default_rover, sequence_from_dict
+
+TARGETS = [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.2), (0.5, -0.2), (2.0, 0.1)]
+
+
+def sequence_data(n: int) -> dict:
+    """The n-event sequence as the YAML mapping a sequence file holds."""
+    events = [
+        {"t": 1.0 + 3.0 * k, "icr": list(TARGETS[k % len(TARGETS)]), "speed": 0.0} for k in range(n)
+    ]
+    return {"name": f"many{n}", "mode": "point_turn", "duration": 3.0 * n, "events": events}
+
+
+def cpu_seconds(controller: str, n: int) -> tuple[float, int | None]:
+    """Median CPU seconds of ``simulate`` on n events, and the plans ``to`` made."""
+    rover = default_rover()
+    sequence = sequence_from_dict(sequence_data(n), f"many{n}.yaml", rover)
+    times, plans = [], None
+    for _ in range(3 if n < 1000 else 1):
+        ctrl = make_controller(controller, rover, sequence.mode)
+        start = time.process_time()
+        with threadpool_limits(limits=1, user_api="blas"):
+            simulate(rover, sequence, ctrl, np.random.default_rng(0))
+        times.append(time.process_time() - start)
+        plans = len(ctrl.plans) if controller == "to" else None
+    return statistics.median(times), plans
+
+
+def cli_wall_seconds(n: int) -> float:
+    """Wall seconds of ``icrsync run --controller to`` on n events, log written."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"many{n}.yaml"
+        path.write_text(yaml.safe_dump(sequence_data(n)), encoding="utf-8")
+        cmd = [sys.executable, "-m", "icrsync_cli", "run", str(path), "--controller", "to"]
+        cmd += ["--out", str(Path(tmp) / "run.mcap")]
+        start = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - start
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--events", default="10,40,100,1000")
+    parser.add_argument("--cli", action="store_true")
+    args = parser.parse_args(argv)
+    counts = [int(c) for c in args.events.split(",")]
+    print(f"load average at start: {os.getloadavg()[0]:.1f}")
+    print("| controller | " + " | ".join(f"{n:,} events" for n in counts) + " |")
+    print("| --- |" + " --- |" * len(counts))
+    for controller in ("sm", "nm", "to"):
+        cells = []
+        for n in counts:
+            cpu, plans = cpu_seconds(controller, n)
+            cells.append(f"{cpu:.2f} s" + (f" ({plans} plans)" if plans is not None else ""))
+        print(f"| `{controller}` | " + " | ".join(cells) + " |", flush=True)
+    if args.cli:
+        print(f"`icrsync run --controller to`, 1,000 events, wall: {cli_wall_seconds(1000):.0f} s")
+    print(f"load average at end: {os.getloadavg()[0]:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
