@@ -61,8 +61,10 @@ def _to_run(n: int) -> tuple[float, int]:
 def test_to_plans_once_per_event_and_costs_the_same_per_event_in_a_long_run():
     """`to` replans on what happened, not on what accumulated (issue 11).
 
-    On the ideal plant nothing but the events (and the start) may trigger a plan: no
-    drift replan, no margin adaptation. So n events give at most n + 1 plans; an
+    On the ideal plant, over a run of this length, nothing but the events (and the
+    start) may trigger a plan: no drift replan, no margin adaptation. (Not for ever:
+    on 1,000 events the margins switched once, after 185 events, bench/README.md.)
+    So n events give at most n + 1 plans; an
     artefact that accumulates with the run (an earlier `to`: 5 events 4 plans, 20
     events 31) fails that at once. And the cost per event of a long run is an early
     one's: measured on a loaded 2-core machine, 213 ms per event at 40 events and
