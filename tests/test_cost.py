@@ -1,4 +1,4 @@
-"""Cost linear in the number of events (README, "Cost").
+"""Cost linear in the number of events (bench/README.md, "Cost per event").
 
 A sequence of n events 3 s apart, each replanned mid-transition, run for 3n s: with
 a cost linear in events, 4 times the events cost 4 times as much (less, with a fixed
@@ -10,7 +10,9 @@ median of three runs.
 from __future__ import annotations
 
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,16 +21,18 @@ from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.inputs.config import default_rover, sequence_from_dict
 
-TARGETS = [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.2), (0.5, -0.2), (2.0, 0.1)]
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+from cost_per_event import sequence_data  # noqa: E402  (the sequence bench/README times)
+
+
+def _sequence(n: int):
+    """The rover and the n-event sequence of bench/cost_per_event.py."""
+    rover = default_rover()
+    return rover, sequence_from_dict(sequence_data(n), f"many{n}.yaml", rover)
 
 
 def _cost(controller: str, n: int) -> float:
-    rover = default_rover()
-    events = [
-        {"t": 1.0 + 3.0 * k, "icr": list(TARGETS[k % len(TARGETS)]), "speed": 0.0} for k in range(n)
-    ]
-    data = {"name": "many", "mode": "point_turn", "duration": 3.0 * n, "events": events}
-    sequence = sequence_from_dict(data, "many.yaml", rover)
+    rover, sequence = _sequence(n)
     times = []
     for _ in range(3):
         ctrl = make_controller(controller, rover, sequence.mode)
@@ -46,12 +50,7 @@ def test_twenty_events_cost_at_most_six_times_five(controller):
 
 def _to_run(n: int) -> tuple[float, int]:
     """CPU time of one ``to`` run of n events, s, and the plans it made."""
-    rover = default_rover()
-    events = [
-        {"t": 1.0 + 3.0 * k, "icr": list(TARGETS[k % len(TARGETS)]), "speed": 0.0} for k in range(n)
-    ]
-    data = {"name": "many", "mode": "point_turn", "duration": 3.0 * n, "events": events}
-    sequence = sequence_from_dict(data, "many.yaml", rover)
+    rover, sequence = _sequence(n)
     ctrl = make_controller("to", rover, sequence.mode)
     start = time.process_time()
     simulate(rover, sequence, ctrl, np.random.default_rng(0))

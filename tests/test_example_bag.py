@@ -52,6 +52,7 @@ def test_the_shipped_bag_is_what_the_script_makes(tmp_path):
         assert new[:5] == old[:5]
         for a, b in zip(old[5], new[5], strict=True):
             np.testing.assert_allclose(b, a, rtol=0.0, atol=1e-12)
+    assert sum(p.stat().st_size for p in BAG.iterdir()) < 512 * 1024  # small enough to ship
 
 
 def test_the_readme_workflow(tmp_path):

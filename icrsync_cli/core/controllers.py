@@ -16,7 +16,7 @@ from . import kinematics as kin
 from .actuators import tracking_command
 from .control_types import ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
-from .margins import MarginAdapter
+from .margins import MarginAdapter, check_adaptation
 from .model import POINT_TURN, Rover
 from .tracking import IcrTracker
 
@@ -387,6 +387,10 @@ class SMOptions:
     braking: float = 0.7
     estimator: bool = True
     fault_detection: bool = True
+
+    def __post_init__(self) -> None:
+        margins = {"margin": self.margin, "safe_margin": self.safe_margin}
+        check_adaptation(margins, self.adapt_error, self.adapt_window)
 
 
 def loop_start(

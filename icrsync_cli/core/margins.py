@@ -16,9 +16,11 @@ tracks with eq. 9 alone, whose landing on the planned angle every period is what
 lagging unit needs; ``sm`` plans its ICR acceleration with the larger reserve, which
 leaves its synchronizing feedback the authority that a wheel at its limit lacks.
 
-On the ideal plant the error stays below the thresholds: for ``to`` it peaks after a
-switch from cruise to full braking, where the drive's speed falls a little behind a
-plan that brakes at ``(1 - accel_margin) A_max`` and catches up only by the margin.
+On the ideal plant the error stays below the thresholds on the suite's sequences: for
+``to`` it peaks after a switch from cruise to full braking, where the drive's speed
+falls a little behind a plan that brakes at ``(1 - accel_margin) A_max`` and catches
+up only by the margin. Not always: in a long run of mid-transition replans ``to``
+switched once on the ideal plant (bench/README.md, "Cost per event").
 
 Nothing here reads the plant: (N,) arrays of angles over the wheels, rad.
 """
@@ -28,6 +30,27 @@ from __future__ import annotations
 import numpy as np
 
 from . import kinematics as kin
+
+
+def check_adaptation(margins: dict[str, float], threshold: float | None, window: float) -> None:
+    """Validate a controller's margin options (its ``__post_init__``); ValueError if not.
+
+    Parameters
+    ----------
+    margins : dict
+        Option name to margin, each a fraction of a limit in ``[0, 1)``.
+    threshold : float or None
+        The adapting error, rad, ``> 0``, or None.
+    window : float
+        Its moving-mean time constant, s, ``> 0``.
+    """
+    if not window > 0.0:
+        raise ValueError(f"adapt_window must be > 0, got {window!r}")
+    if threshold is not None and not threshold > 0.0:
+        raise ValueError(f"adapt_error must be > 0 or None, got {threshold!r}")
+    for name, v in margins.items():
+        if not 0.0 <= v < 1.0:
+            raise ValueError(f"{name} must lie in [0, 1), got {v!r}")
 
 
 class MarginAdapter:

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, replace
 
 from . import kinematics as kin
+from .margins import check_adaptation
 from .model import SteeringLimits
 
 
@@ -96,14 +97,9 @@ class TOOptions:
     safe_accel_margin: float = 0.2
 
     def __post_init__(self) -> None:
-        if self.adapt_window <= 0.0:
-            raise ValueError(f"adapt_window must be > 0, got {self.adapt_window!r}")
-        if self.adapt_error is not None and not self.adapt_error > 0.0:
-            raise ValueError(f"adapt_error must be > 0 or None, got {self.adapt_error!r}")
-        for name in ("rate_margin", "accel_margin", "safe_rate_margin", "safe_accel_margin"):
-            v = getattr(self, name)
-            if not 0.0 <= v < 1.0:
-                raise ValueError(f"{name} must lie in [0, 1), got {v!r}")
+        names = ("rate_margin", "accel_margin", "safe_rate_margin", "safe_accel_margin")
+        margins = {name: getattr(self, name) for name in names}
+        check_adaptation(margins, self.adapt_error, self.adapt_window)
         if self.grid < 2 or self.coarse_grid < 2:
             raise ValueError("grid and coarse_grid must be >= 2")
         if self.max_evaluations < 0:
