@@ -15,8 +15,8 @@ PACKAGE = Path(__file__).resolve().parent.parent / "icrsync_cli"
 MAX_LINES = 80
 
 #: (file below icrsync_cli, qualified name): functions still over MAX_LINES, for their
-#: owner to split (the time-optimal planner's, issue #11/#16).
-ALLOWED = {("core/to_timing.py", "time_optimal_profile")}
+#: owner to split. None is left.
+ALLOWED: set[tuple[str, str]] = set()
 
 
 def _functions(tree: ast.AST, prefix: str = ""):

@@ -7,9 +7,19 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from icrsync_cli.core.actuators import step_actuators
-from icrsync_cli.core.metrics import Arrival, arrival_step, commands_saturated, motion_peaks
+from icrsync_cli.core.actuators import ActuatorState, step_actuators
+from icrsync_cli.core.metrics import (
+    ARRIVAL_ANGLE,
+    ARRIVAL_RATE,
+    ARRIVAL_SUBSTEPS,
+    Arrival,
+    arrival_step,
+    commands_saturated,
+    motion_peaks,
+)
 from icrsync_cli.core.model import (
     Fault,
     Plant,
@@ -240,6 +250,69 @@ def test_arrival_is_recorded_once_when_every_active_wheel_settles():
         a, rmse=0.0, saturated=False, angle=goal, rate=np.zeros(2), active=active, t_end=4.0
     )
     assert a.arrival_s == pytest.approx(2.0) and a.periods == 3 and a.saturated == 1
+
+
+def _one_unit(max_accel: float) -> PlantModel:
+    one = np.ones(1)
+    return PlantModel(
+        max_rate=0.2 * one,
+        max_accel=max_accel * one,
+        lag=0.0 * one,
+        backlash=0.0 * one,
+        quantization=0.0 * one,
+        delay=0,
+        min_angle=-math.pi,
+        max_angle=math.pi,
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    speed=st.floats(0.02, 0.2),
+    accel=st.floats(0.01, 0.2),
+    start=st.floats(0.0, 0.2),
+)
+def test_arrival_is_timed_inside_the_period_to_a_sub_step(speed, accel, start):
+    """A braking wheel's arrival is the continuous one, to T / ARRIVAL_SUBSTEPS.
+
+    The wheel brakes at A from ``speed`` and stops exactly on its goal, so the rate
+    condition decides: the criterion holds from ``(speed - ε) / A`` on (its angle is
+    then ``ε² / 2A`` off, inside the band for these A). The event is ``start`` s
+    before the first period, so the arrival falls anywhere in a period. The timed
+    arrival is never before the continuous one and at most one sub-step after it;
+    timed at period ends only, it would be up to a whole period late.
+    """
+    T = 0.2
+    model = _one_unit(accel)
+    goal = np.array([0.3])
+    x0 = goal - speed * speed / (2.0 * accel)
+    rate = np.array([speed])
+    state = PlantState(
+        ActuatorState(x0, rate, rate.copy()), x0.copy(), rate.copy(), np.zeros((0, 1))
+    )
+    assert ARRIVAL_RATE**2 / (2.0 * accel) < ARRIVAL_ANGLE  # the rate decides
+    exact = start + (speed - ARRIVAL_RATE) / accel
+    a = Arrival(t=-start, target_angles=goal, lower_bound_s=0.0, icr=(0.0, 0.0))
+    stop, active, mobility = np.zeros(1), np.ones(1, dtype=bool), np.ones(1)
+    for k in range(int(exact / T) + 3):
+
+        def state_at(h, state=state):
+            inside = plant_step(model, state, stop, h, mobility)
+            return inside.angle, inside.rate
+
+        state = plant_step(model, state, stop, T, mobility)
+        a = arrival_step(
+            a,
+            rmse=0.0,
+            saturated=False,
+            angle=state.angle,
+            rate=state.rate,
+            active=active,
+            t_end=(k + 1) * T,
+            T=T,
+            state_at=state_at,
+        )
+    assert exact - 1e-9 <= a.arrival_s <= exact + T / ARRIVAL_SUBSTEPS + 1e-9
 
 
 def test_quantization_rounds_the_noisy_angle():

@@ -7,6 +7,7 @@ them into plain data (SI units, degrees where the key says so).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -19,6 +20,12 @@ from .model import DriveLimits, SteeringLimits
 ARRIVAL_ANGLE = math.radians(0.5)
 #: ... and turning slower than this, rad/s.
 ARRIVAL_RATE = 0.005
+#: Steps into which the period that first meets the criterion is cut to find when,
+#: inside it, the criterion began to hold (README, "Arrival and its lower bound").
+ARRIVAL_SUBSTEPS = 40
+
+#: The true ``(angle, rate)`` ((N,) each, rad and rad/s) ``h`` s into the period.
+StateAt = Callable[[float], tuple[np.ndarray, np.ndarray]]
 
 
 def true_fit(
@@ -279,6 +286,38 @@ def arrived(angle: np.ndarray, rate: np.ndarray, goal: np.ndarray, active: np.nd
     )
 
 
+def held_since(
+    state_at: StateAt, goal: np.ndarray, active: np.ndarray, T: float, steps: int
+) -> float:
+    """How far into a period the arrival criterion began to hold, s.
+
+    The period ``[t, t + T]`` meets the criterion at its end; its states at
+    ``h = T k / steps`` are checked from the end back, and the earliest ``h`` from which
+    every checked state meets it is returned (``T`` when only the end does). So an
+    arrival is found to ``T / steps``, not to a whole period.
+
+    Parameters
+    ----------
+    state_at : callable
+        ``h -> (angle, rate)``, the true wheel angles (rad) and rates (rad/s), each
+        (N,), ``h`` s into the period (the plant's own step for ``h``).
+    goal : (N,) ndarray
+        Goal angles, rad.
+    active : (N,) ndarray of bool
+    T : float
+        Period, s.
+    steps : int
+        Sub-steps of the period, >= 1.
+    """
+    held = T
+    for k in range(steps - 1, 0, -1):
+        h = T * k / steps
+        if not arrived(*state_at(h), goal, active):
+            break
+        held = h
+    return held
+
+
 def arrival_step(
     arrival: Arrival,
     *,
@@ -288,15 +327,25 @@ def arrival_step(
     rate: np.ndarray,
     active: np.ndarray,
     t_end: float,
+    T: float = 0.0,
+    state_at: StateAt | None = None,
 ) -> Arrival:
-    """``arrival`` after one more period ending at ``t_end`` with true ``angle``/``rate``."""
+    """``arrival`` after one more period ``[t_end - T, t_end]`` with true ``angle``/``rate``.
+
+    The first period whose end meets the criterion times the arrival: at its end,
+    or, given ``state_at`` (the plant inside the period), at the sub-step from which
+    the criterion has held (:func:`held_since`, ``ARRIVAL_SUBSTEPS``).
+    """
     arrival_s, bound = arrival.arrival_s, arrival.lower_bound_s
     if math.isnan(arrival_s):
         if arrival.wheel_bounds.size:  # over the wheels active now
             b = arrival.wheel_bounds[active]
             bound = float(b.max()) if b.size else 0.0
         if arrived(angle, rate, arrival.target_angles, active):
-            arrival_s = round(max(0.0, t_end - arrival.t), 9)
+            since = T
+            if state_at is not None and T > 0.0:
+                since = held_since(state_at, arrival.target_angles, active, T, ARRIVAL_SUBSTEPS)
+            arrival_s = round(max(0.0, t_end - T + since - arrival.t), 9)
             # The bound is a bound (README, "Arrival and its lower bound"): beating
             # it means the bound or the plant is wrong, never a fast controller.
             assert arrival_s >= bound - BOUND_SLACK, (

@@ -312,6 +312,8 @@ def _period(
             rate=plant.rate,
             active=active,
             t_end=t_end,
+            T=T,
+            state_at=_inside(truth, run.plant, command.rate, mobility),
         )
         arrivals = (*arrivals[:-1], last)
     names = ctx.rover.wheel_names
@@ -332,6 +334,16 @@ def _period(
     )
     record = _record(t, t_end, measurement, command, drive, run, contact, rmse, saturated, fired)
     return run, record
+
+
+def _inside(model: PlantModel, state: PlantState, command: np.ndarray, mobility: np.ndarray):
+    """The true ``(angle, rate)`` ``h`` s into the period: the plant's step for ``h``."""
+
+    def state_at(h: float) -> tuple[np.ndarray, np.ndarray]:
+        inside = plant_step(model, state, command, h, mobility)
+        return inside.angle, inside.rate
+
+    return state_at
 
 
 def _dispatch(

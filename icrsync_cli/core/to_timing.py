@@ -384,6 +384,15 @@ def time_optimal_profile(
     start_clamped = x0 > x_hi[0] + tol0 or x0 < x_lo[0] - tol0
     x = _greedy_forward(m, half, two_d, x_lo, x_hi, min(max(x0, x_lo[0]), x_hi[0]))
     x[-1] = x_end
+    return _profile(lam, x, two_d, x_lo, x_hi, feasible, start_clamped, end_clamped)
+
+
+def _profile(lam, x, two_d, x_lo, x_hi, feasible, start_clamped, end_clamped) -> Profile:
+    """The ``Profile`` of the squared path speeds ``x`` ((K+1,), 1/s²) on grid ``lam``.
+
+    Each segment's time is ``Δλ / mean(λ̇)`` (exact for constant ``λ̈``); a segment
+    at rest at both ends takes forever.
+    """
     lamdot = np.sqrt(x)
     lamddot = (x[1:] - x[:-1]) / two_d
     speed_sum = lamdot[:-1] + lamdot[1:]
