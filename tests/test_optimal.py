@@ -29,14 +29,17 @@ from icrsync_cli.core.to_options import TOOptions
 from icrsync_cli.core.to_path import (
     BezierPath,
     angle_derivatives,
+    elevated,
     path_problem,
     sample_path,
     straight_path,
     target_point,
 )
 from icrsync_cli.core.to_plan import plan_transition, sampled_angles, sampled_violation
-from icrsync_cli.core.to_timing import time_optimal_profile
+from icrsync_cli.core.to_search import optimise_path, refine_path
+from icrsync_cli.core.to_timing import evaluate_path, time_optimal_profile
 from icrsync_cli.inputs.config import default_rover, load_sequence
+from icrsync_cli.report.optimum_table import load_table, sequence_optimum
 
 ROVER = default_rover()
 P = ROVER.positions
@@ -297,6 +300,31 @@ def test_angle_derivatives_match_kinematics_and_finite_differences(chart):
     np.testing.assert_allclose(s2, spp, atol=2e-3)
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    degree=st.integers(1, 9),
+    seed=st.integers(0, 2**32 - 1),
+    lam=st.floats(0.05, 0.95),
+)
+def test_bezier_of_any_degree_matches_differences_and_keeps_its_curve_when_raised(
+    degree, seed, lam
+):
+    """q' and q'' against central differences of q and q', for every degree; degree
+    elevation gives the same curve (so the refinement starts where the cubic ended)."""
+    path = BezierPath(np.random.default_rng(seed).normal(size=(degree + 1, 2)))
+    h = 1e-5
+    fd1 = (path.point(lam + h) - path.point(lam - h)) / (2 * h)
+    fd2 = (path.derivative(lam + h) - path.derivative(lam - h)) / (2 * h)
+    np.testing.assert_allclose(path.derivative(lam), fd1, atol=1e-6 * 4**degree)
+    np.testing.assert_allclose(path.second_derivative(lam), fd2, atol=1e-6 * 8**degree)
+    raised = elevated(path, degree + 2)
+    assert raised.degree == degree + 2
+    for f, g in ((path.point, raised.point), (path.derivative, raised.derivative)):
+        np.testing.assert_allclose(f(lam), g(lam), atol=1e-12 * 4**degree)
+    np.testing.assert_allclose(path.start, raised.start)
+    np.testing.assert_allclose(path.end, raised.end)
+
+
 def test_straight_path_is_linear():
     path = straight_path(np.array([1.0, 0.0]), np.array([-1.0, 0.3]))
     lam = np.linspace(0, 1, 5)
@@ -399,6 +427,41 @@ def test_optimised_path_is_never_slower(plans, case):
     assert best.total_time >= rest_to_rest_time(ds, LIMITS)
 
 
+@pytest.mark.parametrize("case", PLAN_CASES[:3], ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
+def test_refinement_is_never_slower_on_its_grid_and_stays_admissible(case):
+    """From rest the optimised cubic is refined as a quintic: on the refinement's grid
+    it is never slower than the cubic, and it passes the same path checks."""
+    chart, q0, q1 = _chart_points(*case)
+    options = TOOptions(refine_evaluations=0)
+    cubic, _, _, _ = optimise_path(P, LIMITS, chart, q0, np.zeros(2), q1, options)
+    assert cubic.degree == 3
+    refined, used = refine_path(P, LIMITS, chart, cubic, TOOptions(refine_evaluations=40))
+    assert refined.degree == 5 and used == 40
+
+    def timed(path):
+        profile, problem, _ = evaluate_path(P, LIMITS, chart, path, 0.0, 120, TOOptions())
+        assert problem is None
+        return profile.total_time
+
+    assert timed(refined) <= timed(cubic) + 1e-9
+    np.testing.assert_allclose(refined.start, q0)
+    np.testing.assert_allclose(refined.end, q1)
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("refine_degree", 2, "refine_degree must be between 3 and 9"),
+        ("refine_degree", 12, "refine_degree must be between 3 and 9"),
+        ("refine_grid", 1, "refine_grid must be >= 2"),
+        ("refine_evaluations", -1, "refine_evaluations must be >= 0"),
+    ],
+)
+def test_refinement_options_are_checked(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        TOOptions(**{field: value})
+
+
 # ---------------------------------------------------------------------------
 # The controller on every Table I transition, from rest
 # ---------------------------------------------------------------------------
@@ -469,6 +532,22 @@ def test_to_is_close_to_the_lower_bound(transition_runs, mode):
     ratios = [a["arrival_s"] / a["lower_bound_s"] for a in to]
     assert np.mean(ratios) <= 1.40, ratios
     assert min(ratios) >= 1.0
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+def test_to_arrives_within_two_percent_of_t_star(transition_runs, mode, root):
+    """Issue 17: on every transition of the suite, from rest, arrival / T* (at the
+    arrival criterion, docs/optimum.md) is at most 1.02, the issue's requirement."""
+    sequence, result = transition_runs[mode, "to"]
+    rover = load_sequence(root / "sequences" / MODES[mode])[1]
+    optimum = sequence_optimum(load_table(), rover, sequence)
+    ratios = [
+        a["arrival_s"] / t_star
+        for a, t_star in zip(result.summary["arrivals"], optimum, strict=True)
+        if t_star is not None
+    ]
+    assert len(ratios) == len(TABLE_I[mode]) - 1
+    assert max(ratios) <= 1.02, ratios
 
 
 @pytest.mark.parametrize("mode", list(MODES))

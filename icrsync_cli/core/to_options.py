@@ -52,6 +52,16 @@ class TOOptions:
     stall_evaluations : int
         The optimisation stops after this many evaluations in a row without a gain
         of 0.1% in time (``to_search.STALL_GAIN``).
+    refine_degree : int
+        From rest, the optimised cubic is raised to a Bézier of this degree (the same
+        curve) and its inner control points optimised again (``to_search``); 3 turns
+        the refinement off. The cubic cannot bend like the minimum-time path, and
+        the refinement takes a transition most of the way to it (README, "What the
+        6% to T* was").
+    refine_grid : int
+        Segments of the grid of that refinement.
+    refine_evaluations : int
+        Its budget of TOPP evaluations (0: no refinement).
     wheel_margin : float
         Closest approach of the ICR to a wheel, m.
     pole_margin : float
@@ -83,6 +93,9 @@ class TOOptions:
     optimise: bool = True
     max_evaluations: int = 150
     stall_evaluations: int = 20
+    refine_degree: int = 5
+    refine_grid: int = 120
+    refine_evaluations: int = 120
     wheel_margin: float = kin.WHEEL_CLEARANCE
     pole_margin: float = 0.05
     drift_angle: float = math.radians(1.0)
@@ -100,10 +113,12 @@ class TOOptions:
         names = ("rate_margin", "accel_margin", "safe_rate_margin", "safe_accel_margin")
         margins = {name: getattr(self, name) for name in names}
         check_adaptation(margins, self.adapt_error, self.adapt_window)
-        if self.grid < 2 or self.coarse_grid < 2:
-            raise ValueError("grid and coarse_grid must be >= 2")
-        if self.max_evaluations < 0:
-            raise ValueError("max_evaluations must be >= 0")
+        if self.grid < 2 or self.coarse_grid < 2 or self.refine_grid < 2:
+            raise ValueError("grid, coarse_grid and refine_grid must be >= 2")
+        if self.max_evaluations < 0 or self.refine_evaluations < 0:
+            raise ValueError("max_evaluations and refine_evaluations must be >= 0")
+        if not 3 <= self.refine_degree <= 9:
+            raise ValueError("refine_degree must be between 3 and 9")
         if self.stall_evaluations < 1:
             raise ValueError("stall_evaluations must be >= 1")
 

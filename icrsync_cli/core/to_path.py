@@ -23,16 +23,22 @@ from .model import SteeringLimits
 
 @dataclass(frozen=True)
 class BezierPath:
-    """A cubic Bézier curve ``q(λ)``, ``λ ∈ [0, 1]``, in a chart (docs/theory.md §2).
+    """A Bézier curve ``q(λ)``, ``λ ∈ [0, 1]``, in a chart (docs/theory.md §2).
 
     Attributes
     ----------
-    control : (4, 2) ndarray
-        Control points ``P0..P3`` in chart units (m for ``cartesian``, rad for
-        ``unisphere``). ``q(0) = P0``, ``q(1) = P3``, ``q'(0) = 3 (P1 - P0)``.
+    control : (d + 1, 2) ndarray
+        Control points ``P0..Pd`` in chart units (m for ``cartesian``, rad for
+        ``unisphere``), degree ``d >= 1``: the planner's paths are cubic, refined as
+        quintic from rest (:mod:`.to_search`). ``q(0) = P0``, ``q(1) = Pd``,
+        ``q'(0) = d (P1 - P0)``.
     """
 
     control: np.ndarray
+
+    @property
+    def degree(self) -> int:
+        return self.control.shape[0] - 1
 
     @property
     def start(self) -> np.ndarray:
@@ -40,27 +46,45 @@ class BezierPath:
 
     @property
     def end(self) -> np.ndarray:
-        return self.control[3].copy()
+        return self.control[-1].copy()
 
     def point(self, lam: np.ndarray | float) -> np.ndarray:
         """``q(λ)``, shape (M, 2)."""
-        t = np.atleast_1d(np.asarray(lam, float))[:, None]
-        P0, P1, P2, P3 = self.control
-        s = 1.0 - t
-        return s**3 * P0 + 3.0 * s * s * t * P1 + 3.0 * s * t * t * P2 + t**3 * P3
+        return bernstein(self.degree, lam) @ self.control
 
     def derivative(self, lam: np.ndarray | float) -> np.ndarray:
         """``dq/dλ``, shape (M, 2), chart units."""
-        t = np.atleast_1d(np.asarray(lam, float))[:, None]
-        P0, P1, P2, P3 = self.control
-        s = 1.0 - t
-        return 3.0 * (s * s * (P1 - P0) + 2.0 * s * t * (P2 - P1) + t * t * (P3 - P2))
+        d = self.degree
+        return d * (bernstein(d - 1, lam) @ np.diff(self.control, axis=0))
 
     def second_derivative(self, lam: np.ndarray | float) -> np.ndarray:
-        """``d²q/dλ²``, shape (M, 2), chart units."""
-        t = np.atleast_1d(np.asarray(lam, float))[:, None]
-        P0, P1, P2, P3 = self.control
-        return 6.0 * ((1.0 - t) * (P2 - 2.0 * P1 + P0) + t * (P3 - 2.0 * P2 + P1))
+        """``d²q/dλ²``, shape (M, 2), chart units (0 for a straight segment)."""
+        d = self.degree
+        if d < 2:
+            return np.zeros((np.atleast_1d(lam).size, 2))
+        return d * (d - 1) * (bernstein(d - 2, lam) @ np.diff(self.control, n=2, axis=0))
+
+
+def bernstein(degree: int, lam: np.ndarray | float) -> np.ndarray:
+    """The Bernstein basis ``C(d, k) λ^k (1 - λ)^(d - k)``, shape (M, d + 1)."""
+    t = np.atleast_1d(np.asarray(lam, float))[:, None]
+    k = np.arange(degree + 1)
+    return _binomials(degree) * t**k * (1.0 - t) ** (degree - k)
+
+
+def _binomials(degree: int) -> np.ndarray:
+    return np.array([math.comb(degree, k) for k in range(degree + 1)], dtype=float)
+
+
+def elevated(path: BezierPath, degree: int) -> BezierPath:
+    """The same curve as a Bézier of a higher ``degree`` (degree elevation)."""
+    control = path.control
+    while control.shape[0] - 1 < degree:
+        d = control.shape[0] - 1
+        w = (np.arange(1, d + 1) / (d + 1))[:, None]
+        inner = w * control[:-1] + (1.0 - w) * control[1:]
+        control = np.vstack([control[:1], inner, control[-1:]])
+    return BezierPath(control)
 
 
 def straight_path(q0: np.ndarray, q1: np.ndarray) -> BezierPath:

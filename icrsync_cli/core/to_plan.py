@@ -12,7 +12,7 @@ The candidates of :func:`plan_transition`, each timed on ``options.grid`` segmen
   the candidate is refused when that jump in wheel rates exceeds the
   acceleration reserve ``accel_margin A_max period``.
 * ``bezier``: the optimised cubic Bézier (:func:`optimise_path`), tangent to
-  ``q̇0`` from a moving start.
+  ``q̇0`` from a moving start; from rest refined as a quintic (``refine_path``).
 * ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
   then the best rest-to-rest plan from there. This always exists and is the
   fallback when the target lies behind the current motion. It is skipped when the
@@ -351,6 +351,8 @@ class _Candidates:
         if brake.duration + bound >= self.fastest():
             self.problems["brake"] = "braking first cannot beat the direct path"
             return
+        # Replans from a moving state come often (each new target mid-transition,
+        # each drift) and stay cheap: the leg after the brake is not refined.
         rest = plan_transition(
             positions,
             limits,
@@ -358,7 +360,7 @@ class _Candidates:
             brake.path.end,
             np.zeros(2),
             self.q1,
-            self.options,
+            replace(self.options, refine_evaluations=0),
             self.period,
             _end_angles(positions, brake.path, chart, self.reference),
         )

@@ -16,7 +16,7 @@ import numpy as np
 from . import kinematics as kin
 from .model import SteeringLimits
 from .to_options import TOOptions, limits_for_plan
-from .to_path import BezierPath, bezier_from_params, chord_frame, straight_path
+from .to_path import BezierPath, bezier_from_params, chord_frame, elevated, straight_path
 from .to_timing import Leg, Profile, evaluate_path
 
 #: Relative precision of :func:`brake_leg`'s bisection for the shortest braking length.
@@ -24,6 +24,9 @@ BRAKE_TOLERANCE = 4e-3
 
 #: Relative gain in time below which a Nelder–Mead evaluation counts as no progress.
 STALL_GAIN = 1e-3
+
+#: What a refused path costs the Nelder–Mead searches, s.
+PENALTY = 1e6
 
 
 def optimise_path(
@@ -59,29 +62,17 @@ def optimise_path(
     """
     speed = float(np.hypot(*qdot0))
     moving = speed > 1e-12
-    penalty = 1e6
     count = [0]
     best = [None, 0.0, math.inf]
+    timed = (positions, limits, chart, options.coarse_grid, options, rate_tolerance, reference)
 
     def cost(z: np.ndarray) -> float:
         count[0] += 1
         path, lamdot0 = bezier_from_params(z, q0, q1, qdot0, moving)
-        profile, problem, _ = evaluate_path(
-            positions,
-            limits,
-            chart,
-            path,
-            lamdot0,
-            options.coarse_grid,
-            options,
-            rate_tolerance,
-            reference,
-        )
-        if problem is not None or profile is None:
-            return penalty
-        if profile.total_time < best[2]:
-            best[:] = [path, lamdot0, profile.total_time]
-        return profile.total_time
+        time = _path_time(path, lamdot0, *timed)
+        if time < best[2]:
+            best[:] = [path, lamdot0, time]
+        return min(time, PENALTY)
 
     if moving:
         seeds = _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options)
@@ -94,17 +85,76 @@ def optimise_path(
     path, lamdot0, t = best
     if path is None:
         path, lamdot0 = bezier_from_params(z0, q0, q1, qdot0, moving)
+    elif not moving:
+        path, used = refine_path(positions, limits, chart, path, options, rate_tolerance, reference)
+        count[0] += used
     return path, lamdot0, t, count[0]
+
+
+def refine_path(
+    positions: np.ndarray,
+    limits: SteeringLimits,
+    chart: str,
+    path: BezierPath,
+    options: TOOptions,
+    rate_tolerance: float = 0.0,
+    reference: np.ndarray | None = None,
+) -> tuple[BezierPath, int]:
+    """A rest-to-rest path raised to ``options.refine_degree`` and optimised again.
+
+    The path is elevated (the same curve, so the search starts where the cubic's
+    ended) and its inner control points moved by Nelder–Mead, in units of the chord
+    along and across it, to minimise the TOPP time on ``options.refine_grid``
+    segments, with at most ``options.refine_evaluations`` evaluations. The best
+    path evaluated is returned: never slower on that grid than ``path``.
+
+    Returns
+    -------
+    path : BezierPath
+    evaluations : int
+    """
+    if options.refine_degree <= path.degree or options.refine_evaluations <= 0:
+        return path, 0
+    start = elevated(path, options.refine_degree)
+    q0, q1 = start.start, start.end
+    D, e = chord_frame(q0, q1, np.zeros(2))
+    frame = D * np.stack([e, np.array([-e[1], e[0]])])  # (2, 2): along, across
+    inner = start.control[1:-1]
+    count = [0]
+    best: list = [start, math.inf]
+    timed = (positions, limits, chart, options.refine_grid, options, rate_tolerance, reference)
+
+    def cost(z: np.ndarray) -> float:
+        count[0] += 1
+        candidate = BezierPath(np.vstack([q0, inner + z.reshape(-1, 2) @ frame, q1]))
+        time = _path_time(candidate, 0.0, *timed)
+        if time < best[1]:
+            best[:] = [candidate, time]
+        return min(time, PENALTY)
+
+    z0 = np.zeros(inner.size)
+    cost(z0)
+    budget = options.refine_evaluations - 1
+    _nelder_mead(cost, z0, budget, budget, 0.02)
+    return (best[0] if math.isfinite(best[1]) else path), count[0]
+
+
+def _path_time(path, lamdot0, positions, limits, chart, segments, options, tolerance, reference):
+    """A path's TOPP time on ``segments`` (:func:`evaluate_path`), s; inf if refused."""
+    profile, problem, _ = evaluate_path(
+        positions, limits, chart, path, lamdot0, segments, options, tolerance, reference
+    )
+    return math.inf if problem is not None or profile is None else profile.total_time
 
 
 class _Stalled(Exception):
     """Raised inside :func:`_nelder_mead`'s cost when the search stopped improving."""
 
 
-def _nelder_mead(cost, z0: np.ndarray, budget: int, stall: int) -> None:
+def _nelder_mead(cost, z0: np.ndarray, budget: int, stall: int, step: float = 0.15) -> None:
     """Nelder–Mead (scipy, imported here) from ``z0``, at most ``budget`` evaluations.
 
-    The initial simplex steps 0.15 along each parameter; ``cost`` records the best.
+    The initial simplex steps ``step`` along each parameter; ``cost`` records the best.
     The search stops early once ``stall`` evaluations in a row have not improved the
     best time by ``STALL_GAIN`` of it (or found none feasible): the late
     evaluations of a converged simplex shave well under 0.1% off the time, and they
@@ -126,7 +176,7 @@ def _nelder_mead(cost, z0: np.ndarray, budget: int, stall: int) -> None:
                 raise _Stalled
         return value
 
-    simplex = np.vstack([z0, z0 + 0.15 * np.eye(z0.size)])
+    simplex = np.vstack([z0, z0 + step * np.eye(z0.size)])
     try:
         minimize(
             watched,
