@@ -429,14 +429,14 @@ def test_optimised_path_is_never_slower(plans, case):
 
 @pytest.mark.parametrize("case", PLAN_CASES[:3], ids=lambda c: f"{c[0]}-{c[1]}-{c[2]}")
 def test_refinement_is_never_slower_on_its_grid_and_stays_admissible(case):
-    """From rest the optimised cubic is refined as a quintic: on the refinement's grid
+    """From rest the optimised cubic is refined to a higher degree: on the refinement's grid
     it is never slower than the cubic, and it passes the same path checks."""
     chart, q0, q1 = _chart_points(*case)
     options = TOOptions(refine_evaluations=0)
     cubic, _, _, _ = optimise_path(P, LIMITS, chart, q0, np.zeros(2), q1, options)
     assert cubic.degree == 3
     refined, used = refine_path(P, LIMITS, chart, cubic, TOOptions(refine_evaluations=40))
-    assert refined.degree == 5 and used == 40
+    assert refined.degree == TOOptions().refine_degree and used == 40
 
     def timed(path):
         profile, problem, _ = evaluate_path(P, LIMITS, chart, path, 0.0, 120, TOOptions())

@@ -93,9 +93,9 @@ class TOOptions:
     optimise: bool = True
     max_evaluations: int = 150
     stall_evaluations: int = 20
-    refine_degree: int = 5
+    refine_degree: int = 7
     refine_grid: int = 120
-    refine_evaluations: int = 120
+    refine_evaluations: int = 200
     wheel_margin: float = kin.WHEEL_CLEARANCE
     pole_margin: float = 0.05
     drift_angle: float = math.radians(1.0)

@@ -29,8 +29,8 @@ class BezierPath:
     ----------
     control : (d + 1, 2) ndarray
         Control points ``P0..Pd`` in chart units (m for ``cartesian``, rad for
-        ``unisphere``), degree ``d >= 1``: the planner's paths are cubic, refined as
-        quintic from rest (:mod:`.to_search`). ``q(0) = P0``, ``q(1) = Pd``,
+        ``unisphere``), degree ``d >= 1``: the planner's paths are cubic, refined to
+        degree 7 from rest (:mod:`.to_search`). ``q(0) = P0``, ``q(1) = Pd``,
         ``q'(0) = d (P1 - P0)``.
     """
 

@@ -12,7 +12,7 @@ The candidates of :func:`plan_transition`, each timed on ``options.grid`` segmen
   the candidate is refused when that jump in wheel rates exceeds the
   acceleration reserve ``accel_margin A_max period``.
 * ``bezier``: the optimised cubic Bézier (:func:`optimise_path`), tangent to
-  ``q̇0`` from a moving start; from rest refined as a quintic (``refine_path``).
+  ``q̇0`` from a moving start; from rest refined to degree 7 (``refine_path``).
 * ``brake+...`` (moving start only): :func:`brake_leg` to rest along ``q̇0``,
   then the best rest-to-rest plan from there. This always exists and is the
   fallback when the target lies behind the current motion. It is skipped when the
