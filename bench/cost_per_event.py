@@ -2,7 +2,7 @@
 
 Usage::
 
-    python bench/cost_per_event.py [--events 10,40,100,1000] [--cli]
+    python bench/cost_per_event.py [--events 10,40,100,1000] [--cli] [--rest]
 
 The sequence is the one of ``tests/test_cost.py``: n point-turn events 3 s apart on
 the ExoMars rover, cycling through (0, 0), (1, 0), (-1, 0.2), (0.5, -0.2), (2, 0.1),
@@ -10,7 +10,9 @@ so that every event replans mid-transition, lasting 3 n s. The figure is the CPU
 seconds (``time.process_time``) of ``simulate`` with one BLAS thread, the median of
 3 runs (one run from 1,000 events on). ``--cli`` also times ``icrsync run
 --controller to`` on the 1,000-event sequence as a subprocess, log included (wall
-seconds), which is what issue 11 bounds. Nothing here asserts on time.
+seconds), which is what issue 11 bounds. ``--rest`` times ``to``'s plan from rest
+(``plan_transition``) on every transition of ``sequences/transitions.yaml``, with the
+refinement of ``TOOptions`` and without it. Nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -28,9 +30,15 @@ import numpy as np
 import yaml
 from threadpoolctl import threadpool_limits
 
+from icrsync_cli.core import kinematics as kin
 from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
-from icrsync_cli.inputs.config import default_rover, sequence_from_dict
+from icrsync_cli.core.to_options import TOOptions
+from icrsync_cli.core.to_path import target_point
+from icrsync_cli.core.to_plan import plan_transition
+from icrsync_cli.inputs.config import default_rover, load_sequence, load_suite, sequence_from_dict
+
+ROOT = Path(__file__).resolve().parent.parent
 
 TARGETS = [(0.0, 0.0), (1.0, 0.0), (-1.0, 0.2), (0.5, -0.2), (2.0, 0.1)]
 
@@ -58,6 +66,37 @@ def cpu_seconds(controller: str, n: int) -> tuple[float, int | None]:
     return statistics.median(times), plans
 
 
+def rest_plan_seconds(options: TOOptions) -> tuple[float, float]:
+    """Median and largest CPU seconds of one plan from rest over the transition suite.
+
+    Each transition is planned three times and its median kept (the first plan of a
+    process also imports scipy, so one plan is made before timing).
+    """
+    rover = default_rover()
+    chart_of = {"point_turn": kin.CARTESIAN, "ackermann": kin.UNISPHERE}
+    cases = set()
+    for path in load_suite(ROOT / "sequences" / "transitions.yaml"):
+        sequence, _, _ = load_sequence(path)
+        icrs = [e.icr for e in sequence.events]
+        cases |= {(sequence.mode, a, b) for a, b in zip(icrs, icrs[1:], strict=False) if a != b}
+    medians = []
+    for k, (mode, a, b) in enumerate(sorted(cases)):
+        chart = chart_of[mode]
+        q0 = kin.q_from_n(kin.icr_to_n(a), chart)
+        q1 = target_point(kin.icr_to_n(b), chart, q0)
+        args = (rover.positions, rover.steering, chart, q0, np.zeros(2), q1, options)
+        if k == 0:
+            plan_transition(*args)
+        times = []
+        for _ in range(3):
+            start = time.process_time()
+            with threadpool_limits(limits=1, user_api="blas"):
+                plan_transition(*args)
+            times.append(time.process_time() - start)
+        medians.append(statistics.median(times))
+    return statistics.median(medians), max(medians)
+
+
 def cli_wall_seconds(n: int) -> float:
     """Wall seconds of ``icrsync run --controller to`` on n events, log written."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -74,7 +113,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--events", default="10,40,100,1000")
     parser.add_argument("--cli", action="store_true")
+    parser.add_argument("--rest", action="store_true")
     args = parser.parse_args(argv)
+    if args.rest:
+        variants = (("as shipped", TOOptions()), ("cubic only", TOOptions(refine_evaluations=0)))
+        for name, options in variants:
+            median, worst = rest_plan_seconds(options)
+            print(f"`to` plan from rest, {name}: median {median:.3f} s, max {worst:.3f} s")
+        return 0
     counts = [int(c) for c in args.events.split(",")]
     print(f"load average at start: {os.getloadavg()[0]:.1f}")
     print("| controller | " + " | ".join(f"{n:,} events" for n in counts) + " |")

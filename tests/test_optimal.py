@@ -38,7 +38,7 @@ from icrsync_cli.core.to_path import (
 from icrsync_cli.core.to_plan import plan_transition, sampled_angles, sampled_violation
 from icrsync_cli.core.to_search import optimise_path, refine_path
 from icrsync_cli.core.to_timing import evaluate_path, time_optimal_profile
-from icrsync_cli.inputs.config import default_rover, load_sequence
+from icrsync_cli.inputs.config import default_rover, load_rover, load_sequence
 from icrsync_cli.report.optimum_table import load_table, sequence_optimum
 
 ROVER = default_rover()
@@ -548,6 +548,37 @@ def test_to_arrives_within_two_percent_of_t_star(transition_runs, mode, root):
     ]
     assert len(ratios) == len(TABLE_I[mode]) - 1
     assert max(ratios) <= 1.02, ratios
+
+
+#: On the 4- and 8-wheel rovers, the transition of each mode furthest above T* on
+#: the suite (measured with ``compare``): the synchronized path bends most there.
+WORST_TRANSITIONS = [
+    (ACKERMANN, (-0.92, 1.09), (0.92, -1.09)),
+    (POINT_TURN, (1.0, 0.3), (-1.0, -0.3)),
+]
+
+
+@pytest.mark.parametrize(
+    "rover_name, mode, start, target",
+    [(name, *case) for name in ("four_wheel", "eight_wheel") for case in WORST_TRANSITIONS],
+)
+def test_to_arrives_within_two_percent_of_t_star_on_other_rovers(
+    rover_name, mode, start, target, root
+):
+    """Issue 17: the same 1.02 on rovers of 4 and 8 wheels, from rest, within the
+    true limits and with no clipped command."""
+    rover = load_rover(root / "configs" / f"{rover_name}.yaml")
+    events = (Event(t=0.0, icr=start, speed=0.0), Event(t=1.0, icr=target, speed=0.0))
+    sequence = Sequence(name="worst", mode=mode, events=events, duration=40.0)
+    (t_star,) = sequence_optimum(load_table(), rover, sequence)[1:]
+    assert t_star is not None, "docs/optimum.md has no T* for this rover and transition"
+    ctrl = make_controller("to", rover, mode)
+    summary = simulate(rover, sequence, ctrl, np.random.default_rng(0)).summary
+    ratio = summary["arrivals"][1]["arrival_s"] / t_star
+    assert 1.0 <= ratio <= 1.02, ratio
+    assert summary["commands_saturated"] == 0
+    assert summary["limits"]["max_rate_ratio"] <= 1.0 + 1e-9
+    assert summary["limits"]["max_accel_ratio"] <= 1.0 + 1e-9
 
 
 @pytest.mark.parametrize("mode", list(MODES))
