@@ -116,10 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rest", action="store_true")
     args = parser.parse_args(argv)
     if args.rest:
+        print(f"load average at start: {os.getloadavg()[0]:.1f}")
         variants = (("as shipped", TOOptions()), ("cubic only", TOOptions(refine_evaluations=0)))
         for name, options in variants:
             median, worst = rest_plan_seconds(options)
             print(f"`to` plan from rest, {name}: median {median:.3f} s, max {worst:.3f} s")
+        print(f"load average at end: {os.getloadavg()[0]:.1f}")
         return 0
     counts = [int(c) for c in args.events.split(",")]
     print(f"load average at start: {os.getloadavg()[0]:.1f}")

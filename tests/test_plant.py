@@ -222,34 +222,40 @@ def test_motion_peaks_ignore_unhealthy_wheels():
 
 
 def test_arrival_is_recorded_once_when_every_active_wheel_settles():
+    """Timed once, inside the first period whose end meets the criterion, over the
+    active wheels only. The state inside each period is the one before it until half
+    way, then the one at its end: the arrival is that half-way point (1.5 s after
+    the event), not the period's end (2 s)."""
     goal = np.array([0.1, 0.2])
-    a = Arrival(t=1.0, target_angles=goal, lower_bound_s=2.0, icr=(0.0, 0.0))
+    a = Arrival(t=1.0, target_angles=goal, lower_bound_s=1.0, icr=(0.0, 0.0))
     active = np.array([True, False])
-    a = arrival_step(
-        a,
-        rmse=0.0,
-        saturated=True,
-        angle=goal + [0.1, 0.0],
-        rate=np.zeros(2),
-        active=active,
-        t_end=2.0,
-    )
+    T = 1.0
+    before = goal + [0.1, 0.0]
+
+    def step(a, angle, t_end, saturated=False):
+        def state_at(h):
+            return (before if h < 0.5 * T else angle), np.zeros(2)
+
+        return arrival_step(
+            a,
+            rmse=0.0,
+            saturated=saturated,
+            angle=angle,
+            rate=np.zeros(2),
+            active=active,
+            t_end=t_end,
+            T=T,
+            state_at=state_at,
+        )
+
+    a = step(a, before, 2.0, saturated=True)
     assert math.isnan(a.arrival_s)
     # The inactive wheel's error does not hold the arrival back.
-    a = arrival_step(
-        a,
-        rmse=0.0,
-        saturated=False,
-        angle=goal + [0.0, 1.0],
-        rate=np.zeros(2),
-        active=active,
-        t_end=3.0,
-    )
-    assert a.arrival_s == pytest.approx(2.0)
-    a = arrival_step(
-        a, rmse=0.0, saturated=False, angle=goal, rate=np.zeros(2), active=active, t_end=4.0
-    )
-    assert a.arrival_s == pytest.approx(2.0) and a.periods == 3 and a.saturated == 1
+    a = step(a, goal + [0.0, 1.0], 3.0)
+    assert a.arrival_s == pytest.approx(1.5)
+    before = goal + [0.0, 1.0]
+    a = step(a, goal, 4.0)
+    assert a.arrival_s == pytest.approx(1.5) and a.periods == 3 and a.saturated == 1
 
 
 def _one_unit(max_accel: float) -> PlantModel:

@@ -327,14 +327,14 @@ def arrival_step(
     rate: np.ndarray,
     active: np.ndarray,
     t_end: float,
-    T: float = 0.0,
-    state_at: StateAt | None = None,
+    T: float,
+    state_at: StateAt,
 ) -> Arrival:
     """``arrival`` after one more period ``[t_end - T, t_end]`` with true ``angle``/``rate``.
 
-    The first period whose end meets the criterion times the arrival: at its end,
-    or, given ``state_at`` (the plant inside the period), at the sub-step from which
-    the criterion has held (:func:`held_since`, ``ARRIVAL_SUBSTEPS``).
+    The first period whose end meets the criterion times the arrival, at the sub-step
+    from which the criterion has held inside it (:func:`held_since`,
+    ``ARRIVAL_SUBSTEPS``; ``state_at`` is the plant inside the period).
     """
     arrival_s, bound = arrival.arrival_s, arrival.lower_bound_s
     if math.isnan(arrival_s):
@@ -342,9 +342,7 @@ def arrival_step(
             b = arrival.wheel_bounds[active]
             bound = float(b.max()) if b.size else 0.0
         if arrived(angle, rate, arrival.target_angles, active):
-            since = T
-            if state_at is not None and T > 0.0:
-                since = held_since(state_at, arrival.target_angles, active, T, ARRIVAL_SUBSTEPS)
+            since = held_since(state_at, arrival.target_angles, active, T, ARRIVAL_SUBSTEPS)
             arrival_s = round(max(0.0, t_end - T + since - arrival.t), 9)
             # The bound is a bound (README, "Arrival and its lower bound"): beating
             # it means the bound or the plant is wrong, never a fast controller.

@@ -135,6 +135,8 @@ def refine_path(
     z0 = np.zeros(inner.size)
     cost(z0)
     budget = options.refine_evaluations - 1
+    # No stall rule (stall = budget): the refinement spends its whole budget, which is
+    # what its 1.02 to T* was measured with (README, "What the 6% to T* was").
     _nelder_mead(cost, z0, budget, budget, 0.02)
     return (best[0] if math.isfinite(best[1]) else path), count[0]
 
