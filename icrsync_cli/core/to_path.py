@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -66,10 +67,27 @@ class BezierPath:
 
 
 def bernstein(degree: int, lam: np.ndarray | float) -> np.ndarray:
-    """The Bernstein basis ``C(d, k) λ^k (1 - λ)^(d - k)``, shape (M, d + 1)."""
-    t = np.atleast_1d(np.asarray(lam, float))[:, None]
+    """The Bernstein basis ``C(d, k) λ^k (1 - λ)^(d - k)``, shape (M, d + 1), read-only.
+
+    The planner evaluates every candidate path on the same dense grids (the adapted
+    grid's samples, :func:`.to_timing.adapted_grid`), so the basis of a parameter
+    array seen recently is reused (:func:`_basis`, keyed by its bytes): the powers
+    were a fifth of a plan's time.
+    """
+    t = np.atleast_1d(np.asarray(lam, float))
+    if t.ndim != 1:
+        raise ValueError("lam must be a scalar or a 1-D array")
+    return _basis(int(degree), t.tobytes())
+
+
+@lru_cache(maxsize=64)
+def _basis(degree: int, lam_bytes: bytes) -> np.ndarray:
+    """:func:`bernstein` of the parameters whose float64 bytes are ``lam_bytes``."""
+    t = np.frombuffer(lam_bytes, dtype=float)[:, None]
     k = np.arange(degree + 1)
-    return _binomials(degree) * t**k * (1.0 - t) ** (degree - k)
+    basis = _binomials(degree) * t**k * (1.0 - t) ** (degree - k)
+    basis.flags.writeable = False
+    return basis
 
 
 def _binomials(degree: int) -> np.ndarray:

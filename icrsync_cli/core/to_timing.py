@@ -25,14 +25,15 @@ with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
    keeps ``x_{k+1}`` in ``K_{k+1}``. This is the classic maximum-acceleration
    forward / maximum-deceleration backward integration, taking the minimum.
 
-Pure numpy. No I/O.
+numpy, with its three loops (the stage rows and the two passes) compiled by numba
+(:func:`_compiled`). No I/O.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -171,30 +172,40 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
     x_cap : (S,) ndarray
         Largest ``x`` at which the rows admit a common ``u``, 1/s².
     """
-    ab = np.abs(beta)
-    zero = ab < _TINY_SLOPE
-    bf = np.where(zero, _TINY_SLOPE, ab)
-    sgn = np.where(beta < 0.0, -1.0, 1.0)
-    m = -alpha / (sgn * bf)
-    half = a_max / bf
-    # Each unordered pair once: (m_i - m_j) x <= h_i + h_j binds for the larger m (a
-    # (S, R, R) array of both orders costs three times more).
-    i, j = _pairs(m.shape[1])
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        pair = (half[:, i] + half[:, j]) / np.abs(m[:, i] - m[:, j])
-    x_cap = np.min(pair, axis=1, initial=np.inf)
-    with np.errstate(divide="ignore", over="ignore"):
-        lone = np.where(zero & (np.abs(alpha) > 0.0), a_max / np.abs(alpha), np.inf)
-    return m, half, np.minimum(x_cap, lone.min(axis=1))
+    alpha = np.ascontiguousarray(alpha, dtype=float)
+    beta = np.ascontiguousarray(beta, dtype=float)
+    m, half, x_cap = np.empty(alpha.shape), np.empty(alpha.shape), np.empty(alpha.shape[0])
+    _compiled(_rows_pass)(alpha, beta, float(a_max), _TINY_SLOPE, m, half, x_cap)
+    return m, half, x_cap
 
 
-@lru_cache(maxsize=32)
-def _pairs(rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """``np.triu_indices(rows, 1)``, built once per size (it cost a tenth of a TOPP)."""
-    i, j = np.triu_indices(rows, 1)
-    i.flags.writeable = False
-    j.flags.writeable = False
-    return i, j
+def _rows_pass(alpha, beta, a_max, tiny, m_out, half_out, cap_out):
+    """:func:`_acceleration_rows`' loops, for numba: fills ``m_out, half_out, cap_out``.
+
+    ``|beta| < tiny`` counts as zero (``m`` and ``half`` then use ``tiny``); a NaN
+    pair makes the stage's cap NaN, as a numpy minimum would.
+    """
+    S, R = alpha.shape
+    for s in range(S):
+        lone = math.inf
+        for r in range(R):
+            b = beta[s, r]
+            zero = abs(b) < tiny
+            bf = tiny if zero else abs(b)
+            sign = -1.0 if b < 0.0 else 1.0
+            m_out[s, r] = -alpha[s, r] / (sign * bf)
+            half_out[s, r] = a_max / bf
+            if zero and abs(alpha[s, r]) > 0.0 and a_max / abs(alpha[s, r]) < lone:
+                lone = a_max / abs(alpha[s, r])
+        # Each unordered pair once: (m_i - m_j) x <= h_i + h_j binds for the larger m.
+        cap, undefined = math.inf, False
+        for i in range(R):
+            for j in range(i + 1, R):
+                v = (half_out[s, i] + half_out[s, j]) / abs(m_out[s, i] - m_out[s, j])
+                undefined = undefined or v != v
+                if v < cap:
+                    cap = v
+        cap_out[s] = math.nan if undefined else (lone if lone < cap else cap)
 
 
 def _limit_curves(sp: np.ndarray, ss: np.ndarray, two_d: np.ndarray, omega_max, a_max):
@@ -227,82 +238,103 @@ def _controllable_sets(m, half, two_d, x_max, x_end: float):
 
     Row i gives ``x_{k+1} = c x + 2Δ(u - m x)`` with ``c = 1 + 2Δ m``, so it bounds
     ``x_k`` by ``(x_lo[k+1] - w) / c`` and ``(x_hi[k+1] + w) / c``, ``w = 2Δ half``
-    (swapped for ``c < 0``).
+    (swapped for ``c < 0``). The pass is :func:`_backward_pass`, compiled
+    (:func:`_compiled`).
     """
-    K = two_d.size
-    c = 1.0 + two_d[:, None] * m  # (K, 2N)
-    c = np.where(np.abs(c) < 1e-15, 1e-15, c)
-    ic = 1.0 / c
-    w = two_d[:, None] * half
+    lo, hi = np.empty(two_d.size + 1), np.empty(two_d.size + 1)
+    feasible = _compiled(_backward_pass)(m, half, two_d, x_max, float(x_end), _SET_TOL, lo, hi)
+    return lo, hi, bool(feasible)
+
+
+def _backward_pass(m, half, two_d, x_max, x_end, set_tol, lo_out, hi_out):
+    """:func:`_controllable_sets`' loop: fills ``lo_out, hi_out`` (K+1,); feasible.
+
+    Scalar loops over stages and rows, written for numba (:func:`_compiled`); every
+    operation is one IEEE double operation in a fixed order.
+    """
+    K, R = m.shape
+    lo = hi = x_end
+    lo_out[K] = hi_out[K] = x_end
     feasible = True
-    lo, hi = x_end, x_end
-    lo_l, hi_l = [x_end], [x_end]
-    # Plain Python floats and lists: N is small, and per-element numpy calls would
-    # dominate (``map``-based reductions were slower still).
-    w_rows, ic_rows, xm = w.tolist(), ic.tolist(), x_max.tolist()
-    positive = np.all(ic > 0.0, axis=1).tolist()
+    inverse = np.empty(R)  # 1 / c of the stage's rows
     for k in range(K - 1, -1, -1):
-        if lo == 0.0 and positive[k]:
-            # Every (lo - w) ic <= 0 (w >= 0): the lower bound stays 0.
-            new_lo = 0.0
-            new_hi = _upper_bound(hi, w_rows[k], ic_rows[k], xm[k])
-        else:
-            new_lo, new_hi = _stage_bounds(lo, hi, w_rows[k], ic_rows[k], xm[k])
+        new_lo, new_hi = 0.0, x_max[k]
+        # With lo = 0 and every c > 0, each (lo - w) / c <= 0 (w >= 0): lo stays 0.
+        keep_zero = lo == 0.0
+        for i in range(R):
+            c = 1.0 + two_d[k] * m[k, i]
+            inverse[i] = 1.0 / (1e-15 if abs(c) < 1e-15 else c)
+            keep_zero = keep_zero and inverse[i] > 0.0
+        for i in range(R):
+            ci = inverse[i]
+            wi = two_d[k] * half[k, i]
+            b = (hi + wi) * ci
+            if keep_zero:
+                if b < new_hi:
+                    new_hi = b
+                continue
+            a = (lo - wi) * ci
+            if ci < 0.0:
+                a, b = b, a
+            if a > new_lo:
+                new_lo = a
+            if b < new_hi:
+                new_hi = b
         if new_lo > new_hi:
-            if new_lo > new_hi + _SET_TOL * max(1.0, abs(new_hi)) + 1e-300:
+            scale = abs(new_hi) if abs(new_hi) > 1.0 else 1.0
+            if new_lo > new_hi + set_tol * scale + 1e-300:
                 feasible = False
-            new_lo = new_hi = max(0.0, min(new_lo, new_hi))
+            v = new_hi if new_hi < new_lo else new_lo
+            new_lo = new_hi = v if v > 0.0 else 0.0
         lo, hi = new_lo, new_hi
-        lo_l.append(lo)
-        hi_l.append(hi)
-    return np.array(lo_l[::-1]), np.array(hi_l[::-1]), feasible
-
-
-def _upper_bound(hi: float, w_k: list, ic_k: list, xm_k: float) -> float:
-    """``min(xm_k, min_i (hi + w_i) ic_i)``: one stage's upper bound, all ``c_i > 0``."""
-    new_hi = xm_k
-    for wi, ci in zip(w_k, ic_k, strict=True):
-        b = (hi + wi) * ci
-        if b < new_hi:
-            new_hi = b
-    return new_hi
-
-
-def _stage_bounds(lo: float, hi: float, w_k: list, ic_k: list, xm_k: float):
-    """One stage's bounds ``(new_lo, new_hi)`` of the backward pass, any sign of ``c``."""
-    new_lo, new_hi = 0.0, xm_k
-    for wi, ci in zip(w_k, ic_k, strict=True):
-        a = (lo - wi) * ci
-        b = (hi + wi) * ci
-        if ci < 0.0:
-            a, b = b, a
-        if a > new_lo:
-            new_lo = a
-        if b < new_hi:
-            new_hi = b
-    return new_lo, new_hi
+        lo_out[k], hi_out[k] = lo, hi
+    return feasible
 
 
 def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
     """Step 3: the forward pass, the largest admissible ``u`` that stays controllable.
 
-    Returns ``x = λ̇²`` (K+1,) from ``x_start``, 1/s².
+    Returns ``x = λ̇²`` (K+1,) from ``x_start``, 1/s² (:func:`_forward_pass`, compiled).
     """
-    K = two_d.size
-    top_rows, cap_rows = m.tolist(), half.tolist()
-    lo_l, hi_l, two_l = x_lo.tolist(), x_hi.tolist(), two_d.tolist()
-    xk = float(x_start)
-    x = [xk]
+    x = np.empty(two_d.size + 1)
+    _compiled(_forward_pass)(m, half, two_d, x_lo, x_hi, float(x_start), x)
+    return x
+
+
+def _forward_pass(m, half, two_d, x_lo, x_hi, x_start, x_out):
+    """:func:`_greedy_forward`'s loop: fills ``x_out`` (K+1,), for numba."""
+    K, R = m.shape
+    xk = x_start
+    x_out[0] = xk
     for k in range(K):
-        u = (hi_l[k + 1] - xk) / two_l[k]
-        for mi, hi_i in zip(top_rows[k], cap_rows[k], strict=True):
-            ui = mi * xk + hi_i
+        u = (x_hi[k + 1] - xk) / two_d[k]
+        for i in range(R):
+            ui = m[k, i] * xk + half[k, i]
             if ui < u:
                 u = ui
-        u = max(u, (lo_l[k + 1] - xk) / two_l[k])  # only binds when infeasible
-        xk = max(0.0, xk + two_l[k] * u)
-        x.append(xk)
-    return np.array(x)
+        floor = (x_lo[k + 1] - xk) / two_d[k]  # only binds when infeasible
+        if floor > u:
+            u = floor
+        y = xk + two_d[k] * u
+        xk = y if y > 0.0 else 0.0
+        x_out[k + 1] = xk
+
+
+@cache
+def _compiled(function):
+    """``function`` compiled by numba (imported here, on the first timing law).
+
+    The stage rows and the two passes are short scalar loops (2N rows at each of K
+    stages, 12 x 400 on the fine grid). Interpreted, the passes alone took a quarter
+    (coarse grid) to two fifths (fine grid) of a path's evaluation. Compiled, they
+    are the same IEEE operations in the same order (no ``fastmath``; numpy's error
+    model, so a division by zero gives inf as numpy does), and their results are
+    bit-identical (tests/test_timing_compiled.py). numba is imported lazily so that
+    ``sm``, ``nm`` and the CLI's start-up do not pay for it.
+    """
+    import numba
+
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(function)
 
 
 def _checked_inputs(s_prime, s_second, lam_grid, omega_max: float, a_max: float):

@@ -1,0 +1,160 @@
+"""The timing law's compiled passes and the planner's cached Bézier basis.
+
+``to_timing``'s backward and forward passes are plain Python loops that numba compiles
+(``to_timing._compiled``). Compiling must not change a bit: the same source run by the
+interpreter is the reference, on random rows of every kind (curved rows whose
+``1 + 2Δm`` is negative, a moving end, empty sets). The Bernstein basis is cached by
+its parameters' bytes (``to_path.bernstein``); it must equal the textbook formula on
+any grid and never hand out an array a caller could change. ``sm`` and the CLI's
+start-up must not import numba.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from icrsync_cli.core import to_timing
+from icrsync_cli.core.to_path import bernstein
+from icrsync_cli.core.to_timing import (
+    _backward_pass,
+    _compiled,
+    _forward_pass,
+    _limit_curves,
+    _rows_pass,
+)
+
+
+def _rows(seed: int, K: int, n: int, curvature: float):
+    """Random stage rows ``m, half`` (K, 2n), ``two_d`` (K,) and ``x_max`` (K+1,)."""
+    rng = np.random.default_rng(seed)
+    lam = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.02, 0.98, K - 1)]))
+    sp = rng.uniform(-1.0, 1.0, (K + 1, n))
+    ss = rng.uniform(-curvature, curvature, (K + 1, n)) * np.abs(sp).max()
+    two_d = 2.0 * np.diff(lam)
+    m, half, x_max = _limit_curves(sp, ss, two_d, 0.16, 0.0302)
+    return m, half, two_d, x_max
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 40),
+    st.integers(1, 8),
+    st.sampled_from([0.0, 1.0, 30.0, 200.0]),
+    st.sampled_from([0.0, 1e-3, 0.09]),
+    st.floats(0.0, 2.0),
+)
+def test_compiled_passes_are_bit_identical_to_the_interpreted_source(
+    seed, K, n, curvature, x_end, start_fraction
+):
+    m, half, two_d, x_max = _rows(seed, K, n, curvature)
+    assume(np.all(two_d > 1e-6))
+    outputs = []
+    for backward, forward in (
+        (_backward_pass, _forward_pass),
+        (_compiled(_backward_pass), _compiled(_forward_pass)),
+    ):
+        lo, hi = np.empty(K + 1), np.empty(K + 1)
+        feasible = backward(m, half, two_d, x_max, x_end, to_timing._SET_TOL, lo, hi)
+        start = start_fraction * hi[0] if math.isfinite(hi[0]) else 0.0
+        x = np.empty(K + 1)
+        forward(m, half, two_d, lo, hi, start, x)
+        outputs.append((bool(feasible), lo, hi, x))
+    (f0, lo0, hi0, x0), (f1, lo1, hi1, x1) = outputs
+    assert f0 == f1
+    for a, b in ((lo0, lo1), (hi0, hi1), (x0, x1)):
+        # Bit for bit, NaN and the sign of zero included.
+        assert a.tobytes() == b.tobytes()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 12),
+    st.integers(1, 14),
+    st.sampled_from(["plain", "zero slopes", "tiny slopes", "equal rows", "nan"]),
+)
+def test_compiled_rows_are_bit_identical_to_the_interpreted_source(seed, S, R, kind):
+    """The stage rows and their caps (``_acceleration_rows``), ties and NaN included."""
+    rng = np.random.default_rng(seed)
+    alpha = rng.normal(size=(S, R)) * 10 ** rng.uniform(-3, 3)
+    beta = rng.normal(size=(S, R)) * 10 ** rng.uniform(-3, 3)
+    pick = rng.random((S, R)) < 0.3
+    if kind == "zero slopes":
+        beta[pick] = 0.0
+    elif kind == "tiny slopes":
+        beta[pick] = 1e-11
+    elif kind == "equal rows":
+        alpha[:, 0], beta[:, 0] = alpha[:, -1], beta[:, -1]
+    elif kind == "nan":
+        alpha[pick] = np.nan
+    outputs = []
+    for rows in (_rows_pass, _compiled(_rows_pass)):
+        m, half, cap = np.empty((S, R)), np.empty((S, R)), np.empty(S)
+        with np.errstate(all="ignore"):  # the interpreter warns where numba does not
+            rows(alpha, beta, 0.0302, to_timing._TINY_SLOPE, m, half, cap)
+        outputs.append(m.tobytes() + half.tobytes() + cap.tobytes())
+    assert outputs[0] == outputs[1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(1, 9),
+    st.lists(st.floats(0.0, 1.0), min_size=1, max_size=50),
+)
+def test_the_cached_basis_is_the_bernstein_formula_and_read_only(degree, values):
+    lam = np.array(values)
+    basis = bernstein(degree, lam)
+    expected = np.array(
+        [
+            [math.comb(degree, k) * t**k * (1.0 - t) ** (degree - k) for k in range(degree + 1)]
+            for t in values
+        ]
+    )
+    assert basis.shape == (lam.size, degree + 1)
+    assert np.allclose(basis, expected, rtol=1e-12, atol=1e-15)
+    assert np.allclose(basis.sum(axis=1), 1.0, rtol=1e-12)
+    with pytest.raises(ValueError, match="read-only"):
+        basis[0, 0] = 2.0
+    # Another grid of the same size is another basis, not the cached one.
+    shifted = np.clip(lam + 0.25, 0.0, 1.0)
+    assume(not np.array_equal(shifted, lam))
+    assert not np.array_equal(bernstein(degree, shifted), basis)
+    assert bernstein(degree, lam.copy()).tobytes() == basis.tobytes()
+
+
+def test_bernstein_refuses_a_grid_that_is_not_one_dimensional():
+    with pytest.raises(ValueError, match="1-D"):
+        bernstein(3, np.zeros((2, 2)))
+
+
+def test_sm_and_the_cli_start_up_do_not_import_numba():
+    """numba (about half a second to import) is loaded by ``to``'s first plan only."""
+    code = textwrap.dedent(
+        """
+        import sys, numpy as np
+        import icrsync_cli.cli
+        from icrsync_cli.core.registry import make_controller
+        from icrsync_cli.core.simulation import simulate
+        from icrsync_cli.inputs.config import default_rover, sequence_from_dict
+        rover = default_rover()
+        events = [{"t": 1.0, "icr": [0.0, 0.0], "speed": 0.0},
+                  {"t": 2.0, "icr": [1.0, 0.0], "speed": 0.0}]
+        data = {"name": "x", "mode": "point_turn", "duration": 4.0, "events": events}
+        seq = sequence_from_dict(data, "x.yaml", rover)
+        for name, loaded in (("sm", False), ("nm", False), ("to", True)):
+            ctrl = make_controller(name, rover, seq.mode)
+            simulate(rover, seq, ctrl, np.random.default_rng(0))
+            assert ("numba" in sys.modules) == loaded, name
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
