@@ -11,6 +11,7 @@ start-up must not import numba.
 
 from __future__ import annotations
 
+import functools
 import math
 import subprocess
 import sys
@@ -158,3 +159,26 @@ def test_sm_and_the_cli_start_up_do_not_import_numba():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_without_a_writable_cache_the_loops_compile_in_memory(monkeypatch):
+    """numba refuses ``cache=True`` when no cache directory is writable (a read-only
+    install); the timing law must still compile and give the same profile."""
+    import numba
+
+    njit = numba.njit
+
+    def no_cache(*args, **kwargs):
+        if kwargs.get("cache"):
+            raise RuntimeError("cannot cache function: no locator available")
+        return njit(*args, **kwargs)
+
+    lam = np.linspace(0.0, 1.0, 21)
+    sp = np.column_stack([np.ones(21), 0.5 + lam])
+    ss = np.column_stack([np.zeros(21), np.ones(21)])
+    expected = to_timing.time_optimal_profile(sp, ss, lam, 0.16, 0.0302)
+    monkeypatch.setattr(numba, "njit", no_cache)
+    monkeypatch.setattr(to_timing, "_compiled", functools.cache(to_timing._compiled.__wrapped__))
+    profile = to_timing.time_optimal_profile(sp, ss, lam, 0.16, 0.0302)
+    assert profile.t.tobytes() == expected.t.tobytes()
+    assert to_timing._compiled(_forward_pass).__class__.__name__ == "CPUDispatcher"

@@ -334,7 +334,12 @@ def _compiled(function):
     """
     import numba
 
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(function)
+    try:
+        return numba.njit(cache=True, error_model="numpy")(function)
+    except RuntimeError:
+        # No writable cache beside the module nor in the user's cache directory (a
+        # read-only install): compile in memory, once per process.
+        return numba.njit(cache=False, error_model="numpy")(function)
 
 
 def _checked_inputs(s_prime, s_second, lam_grid, omega_max: float, a_max: float):
