@@ -180,10 +180,23 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
 
 
 def _rows_pass(alpha, beta, a_max, tiny, m_out, half_out, cap_out):
-    """:func:`_acceleration_rows`' loops, for numba: fills ``m_out, half_out, cap_out``.
+    """:func:`_acceleration_rows`' loops, for numba (:func:`_compiled`).
 
     ``|beta| < tiny`` counts as zero (``m`` and ``half`` then use ``tiny``); a NaN
     pair makes the stage's cap NaN, as a numpy minimum would.
+
+    Parameters
+    ----------
+    alpha, beta : (S, R) ndarray, C-contiguous
+        The rows' coefficients, rad.
+    a_max : float
+        rad/s².
+    tiny : float
+        ``_TINY_SLOPE``.
+    m_out, half_out : (S, R) ndarray
+        Written: ``m`` and ``half`` of every row.
+    cap_out : (S,) ndarray
+        Written: each stage's largest ``x``, 1/s².
     """
     S, R = alpha.shape
     for s in range(S):
@@ -247,10 +260,26 @@ def _controllable_sets(m, half, two_d, x_max, x_end: float):
 
 
 def _backward_pass(m, half, two_d, x_max, x_end, set_tol, lo_out, hi_out):
-    """:func:`_controllable_sets`' loop: fills ``lo_out, hi_out`` (K+1,); feasible.
+    """:func:`_controllable_sets`' loop: fills ``lo_out, hi_out``; True when feasible.
 
     Scalar loops over stages and rows, written for numba (:func:`_compiled`); every
     operation is one IEEE double operation in a fixed order.
+
+    Parameters
+    ----------
+    m, half : (K, R) ndarray
+        The stage rows ``u ∈ [m x - half, m x + half]`` (:func:`_limit_curves`), 1/s²
+        per unit of ``x`` and 1/s².
+    two_d : (K,) ndarray
+        ``2 Δλ`` of each segment.
+    x_max : (K+1,) ndarray
+        Largest ``x = λ̇²`` at each grid point, 1/s².
+    x_end : float
+        ``x`` at the end, 1/s².
+    set_tol : float
+        Relative tolerance before a stage counts as empty.
+    lo_out, hi_out : (K+1,) ndarray
+        Written: the controllable sets' bounds, 1/s².
     """
     K, R = m.shape
     lo = hi = x_end
@@ -302,7 +331,19 @@ def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
 
 
 def _forward_pass(m, half, two_d, x_lo, x_hi, x_start, x_out):
-    """:func:`_greedy_forward`'s loop: fills ``x_out`` (K+1,), for numba."""
+    """:func:`_greedy_forward`'s loop, for numba (:func:`_compiled`).
+
+    Parameters
+    ----------
+    m, half, two_d :
+        As for :func:`_backward_pass`.
+    x_lo, x_hi : (K+1,) ndarray
+        The controllable sets, 1/s².
+    x_start : float
+        ``x`` at the start, inside the first set, 1/s².
+    x_out : (K+1,) ndarray
+        Written: ``x = λ̇²`` at every grid point, 1/s².
+    """
     K, R = m.shape
     xk = x_start
     x_out[0] = xk
