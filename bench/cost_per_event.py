@@ -72,16 +72,16 @@ def rest_plan_seconds(options: TOOptions) -> tuple[float, float]:
     Each transition is planned three times and its median kept (the first plan of a
     process also imports scipy, so one plan is made before timing).
     """
-    rover = default_rover()
-    chart_of = {"point_turn": kin.CARTESIAN, "ackermann": kin.UNISPHERE}
-    cases = set()
+    cases = {}  # (mode, start ICR, target ICR) -> the rover of its sequence
     for path in load_suite(ROOT / "sequences" / "transitions.yaml"):
-        sequence, _, _ = load_sequence(path)
+        sequence, rover, _ = load_sequence(path)
         icrs = [e.icr for e in sequence.events]
-        cases |= {(sequence.mode, a, b) for a, b in zip(icrs, icrs[1:], strict=False) if a != b}
+        for a, b in zip(icrs, icrs[1:], strict=False):
+            if a != b:
+                cases[sequence.mode, a, b] = rover
     medians = []
-    for k, (mode, a, b) in enumerate(sorted(cases)):
-        chart = chart_of[mode]
+    for k, ((mode, a, b), rover) in enumerate(sorted(cases.items(), key=lambda c: c[0])):
+        chart = kin.chart_for_mode(mode)
         q0 = kin.q_from_n(kin.icr_to_n(a), chart)
         q1 = target_point(kin.icr_to_n(b), chart, q0)
         args = (rover.positions, rover.steering, chart, q0, np.zeros(2), q1, options)

@@ -72,7 +72,7 @@ def bernstein(degree: int, lam: np.ndarray | float) -> np.ndarray:
     The planner evaluates every candidate path on the same dense grids (the adapted
     grid's samples, :func:`.to_timing.adapted_grid`), so the basis of a parameter
     array seen recently is reused (:func:`_basis`, keyed by its bytes): the powers
-    were a fifth of a plan's time.
+    were an eighth of a ``to`` run on the point-turn sequence, under the profiler.
     """
     t = np.atleast_1d(np.asarray(lam, float))
     if t.ndim != 1:

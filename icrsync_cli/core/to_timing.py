@@ -268,8 +268,8 @@ def _backward_pass(m, half, two_d, x_max, x_end, set_tol, lo_out, hi_out):
     Parameters
     ----------
     m, half : (K, R) ndarray
-        The stage rows ``u ∈ [m x - half, m x + half]`` (:func:`_limit_curves`), 1/s²
-        per unit of ``x`` and 1/s².
+        The stage rows ``u ∈ [m x - half, m x + half]`` (:func:`_limit_curves`):
+        ``m`` is dimensionless (``u`` and ``x`` are both 1/s²), ``half`` in 1/s².
     two_d : (K,) ndarray
         ``2 Δλ`` of each segment.
     x_max : (K+1,) ndarray
