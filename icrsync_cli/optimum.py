@@ -36,7 +36,7 @@ from .core import kinematics as kin
 from .core.actuators import rest_to_rest_time
 from .core.metrics import ARRIVAL_ANGLE, ARRIVAL_RATE
 from .core.model import SteeringLimits
-from .core.to_options import TOOptions
+from .core.to_options import PathSetting, TOOptions
 from .core.to_path import BezierPath, PathSamples, path_problem
 from .core.to_plan import Plan, plan_transition
 from .core.to_timing import Leg, evaluate_path
@@ -321,6 +321,7 @@ def initial_paths(positions, limits, chart, q0, q1, K: int) -> dict[str, tuple]:
     D = q1 - q0
     perp = np.array([-D[1], D[0]])
     paths = {}
+    setting = PathSetting(positions, limits, chart, free)
     plan = plan_transition(positions, limits, chart, q0, np.zeros(2), q1, free)
     if plan.legs and math.isfinite(plan.total_time):
         # Without margins the plan may break a limit between its grid points; it is
@@ -329,7 +330,7 @@ def initial_paths(positions, limits, chart, q0, q1, K: int) -> dict[str, tuple]:
     for name, bow in (("straight", 0.0), ("bow+", 0.3), ("bow-", -0.3)):
         control = np.stack([q0, q0 + D / 3 + bow * perp, q0 + 2 * D / 3 + bow * perp, q1])
         path = BezierPath(control)
-        profile, problem, _ = evaluate_path(positions, limits, chart, path, 0.0, 400, free)
+        profile, problem, _ = evaluate_path(setting, path, 0.0, 400)
         if problem is None and profile is not None and math.isfinite(profile.total_time):
             paths[name] = Plan(chart, (Leg(path, profile),), name, q1)
     guesses = {}

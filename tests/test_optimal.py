@@ -25,7 +25,7 @@ from icrsync_cli.core.model import ACKERMANN, POINT_TURN, Event, Sequence, Steer
 from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
 from icrsync_cli.core.to_controller import TimeOptimalController
-from icrsync_cli.core.to_options import TOOptions
+from icrsync_cli.core.to_options import PathSetting, TOOptions
 from icrsync_cli.core.to_path import (
     BezierPath,
     angle_derivatives,
@@ -433,13 +433,17 @@ def test_refinement_is_never_slower_on_its_grid_and_stays_admissible(case):
     it is never slower than the cubic, and it passes the same path checks."""
     chart, q0, q1 = _chart_points(*case)
     options = TOOptions(refine_evaluations=0)
-    cubic, _, _, _ = optimise_path(P, LIMITS, chart, q0, np.zeros(2), q1, options)
+    cubic, _, _, _ = optimise_path(PathSetting(P, LIMITS, chart, options), q0, np.zeros(2), q1)
     assert cubic.degree == 3
-    refined, used = refine_path(P, LIMITS, chart, cubic, TOOptions(refine_evaluations=40))
+    refined, used = refine_path(
+        PathSetting(P, LIMITS, chart, TOOptions(refine_evaluations=40)), cubic
+    )
     assert refined.degree == TOOptions().refine_degree and used == 40
 
     def timed(path):
-        profile, problem, _ = evaluate_path(P, LIMITS, chart, path, 0.0, 120, TOOptions())
+        profile, problem, _ = evaluate_path(
+            PathSetting(P, LIMITS, chart, TOOptions()), path, 0.0, 120
+        )
         assert problem is None
         return profile.total_time
 

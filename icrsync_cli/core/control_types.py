@@ -11,21 +11,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from . import kinematics as kin
 
+if TYPE_CHECKING:
+    from .model import Rover
+
 
 @dataclass(frozen=True)
 class Measurement:
-    """What the controller sees at the start of a period.
+    """What the controller sees at the start of a period, at time ``t`` (s).
 
     Attributes
     ----------
     t : float
-        Time, s.
+        The period's start, s since the run began.
     angle : (N,) ndarray
         Measured steering angles, rad; NaN where no measurement arrived.
     rate : (N,) ndarray
@@ -116,6 +119,39 @@ class Command:
     reactivations: tuple[tuple[int, str], ...] = ()
     status: str = ""
     speed: float | None = None
+
+
+class ChartSetup:
+    """What a controller that plans in a chart (``sm``, ``to``) sets up from its rover.
+
+    Attributes
+    ----------
+    rover : Rover
+    mode : str
+        ``"point_turn"`` or ``"ackermann"``.
+    chart : str
+        The chart of the mode (``kinematics.chart_for_mode``).
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    limits : SteeringLimits
+        The declared actuator limits.
+    T : float
+        Controller period, s.
+    active : (N,) bool ndarray
+        The wheels the controller steers (fault detection may clear some).
+    target : Target or None
+        The current target; None until :meth:`reset`.
+    """
+
+    def __init__(self, rover: Rover, mode: str) -> None:
+        self.rover = rover
+        self.mode = mode
+        self.chart = kin.chart_for_mode(mode)
+        self.positions = rover.positions
+        self.limits = rover.steering
+        self.T = rover.controller.T
+        self.active = np.ones(rover.n_wheels, dtype=bool)
+        self.target: Target | None = None
 
 
 class Controller(Protocol):

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import tracking_command
-from .control_types import ChartState, Command, Measurement, Target
+from .control_types import ChartSetup, ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
 from .margins import MarginAdapter, check_adaptation
 from .model import POINT_TURN, Rover
@@ -561,7 +561,7 @@ def hold_command(
     )
 
 
-class SynchronizedController:
+class SynchronizedController(ChartSetup):
     """The paper's synchronized method (SM): §II-A to §II-D.
 
     Each period: potential field (eq. 7, point-turn only) → nested P-controller
@@ -576,19 +576,12 @@ class SynchronizedController:
     name = "sm"
 
     def __init__(self, rover: Rover, mode: str, options: SMOptions | None = None) -> None:
-        self.rover = rover
-        self.mode = mode
         self.options = options or SMOptions()
         if self.options.saturation not in SATURATIONS:
             raise ValueError(f"unknown saturation {self.options.saturation!r}")
-        self.chart = kin.chart_for_mode(mode)
-        self.positions = rover.positions
-        self.limits = rover.steering
+        super().__init__(rover, mode)
         self.gains = rover.controller
-        self.T = rover.controller.T
-        self.active = np.ones(rover.n_wheels, dtype=bool)
         self.state: ChartState | None = None
-        self.target: Target | None = None
         self.target_q: np.ndarray | None = None
         self.reference_distance = 1.0
         self._frontiers = np.unique(self.positions[:, 1])  # point turn: W_i = 0 at y_i

@@ -24,7 +24,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .actuators import ramp_command, tracking_command
-from .control_types import ChartState, Command, Measurement, Target
+from .control_types import ChartSetup, ChartState, Command, Measurement, Target
 from .controllers import (
     approach_limited,
     catch_up_command,
@@ -36,7 +36,7 @@ from .controllers import (
 from .estimation import DriveObserver
 from .margins import MarginAdapter
 from .model import Rover, SteeringLimits
-from .to_options import TOOptions
+from .to_options import PathSetting, TOOptions
 from .to_plan import Plan, hold_plan, plan_transition
 from .to_search import brake_leg
 
@@ -106,7 +106,7 @@ def to_margins(options: TOOptions, n_wheels: int, T: float) -> MarginAdapter:
     )
 
 
-class TimeOptimalController:
+class TimeOptimalController(ChartSetup):
     """Time-optimal synchronized steering (``to``): TOPP along an optimised ICR path.
 
     On ``reset`` and on every new target the controller plans, from its current
@@ -149,16 +149,9 @@ class TimeOptimalController:
     name = "to"
 
     def __init__(self, rover: Rover, mode: str, options: TOOptions | None = None) -> None:
-        self.rover = rover
-        self.mode = mode
         self.options = options or TOOptions()
-        self.chart = kin.chart_for_mode(mode)
-        self.positions = rover.positions
-        self.limits = rover.steering
-        self.T = rover.controller.T
-        self.active = np.ones(rover.n_wheels, dtype=bool)
+        super().__init__(rover, mode)
         self.state: ChartState | None = None
-        self.target: Target | None = None
         self.estimate: ChartState | None = None
         self.observer: DriveObserver | None = None
         self.plan: Plan | None = None
@@ -384,9 +377,8 @@ class TimeOptimalController:
             # Every way to the target crosses a frontier: come to rest instead.
             options = self._options
             jump_tol = options.accel_margin * self.limits.max_accel * self.T
-            brake, _ = brake_leg(
-                P, self.limits, self.chart, q0, qdot0, options, jump_tol, reference
-            )
+            setting = PathSetting(P, self.limits, self.chart, options, jump_tol, reference)
+            brake, _ = brake_leg(setting, q0, qdot0)
             self.plan = (
                 Plan(self.chart, (brake,), "brake", brake.path.end)
                 if brake is not None

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from . import kinematics as kin
 from .margins import check_adaptation
 from .model import SteeringLimits
@@ -125,6 +127,41 @@ class TOOptions:
     def with_margins(self, rate_margin: float, accel_margin: float) -> TOOptions:
         """These options with other plan margins (fractions of the limits)."""
         return replace(self, rate_margin=rate_margin, accel_margin=accel_margin)
+
+
+@dataclass(frozen=True, eq=False)
+class PathSetting:
+    """What every candidate path of one plan is checked and timed against.
+
+    One plan tries many paths (``to_search``'s Nelder–Mead, the brake's bisection);
+    they share the rover, the limits and these tolerances, held here once.
+
+    Attributes
+    ----------
+    positions : (N, 2) ndarray
+        Wheel positions, m, body frame.
+    limits : SteeringLimits
+        The actuator's limits; the margins of ``options`` are applied to them by
+        :func:`limits_for_plan`.
+    chart : str
+        The chart of the paths' points (``kinematics.chart_for_mode``).
+    options : TOOptions
+    rate_tolerance : float
+        The wheel-rate jump accepted at a moving start, rad/s
+        (``to_timing.evaluate_path``).
+    reference : (N,) ndarray or None
+        The wheels' angles at the plan's start, rad: each path must keep every
+        wheel's angle, followed continuously from it, in range
+        (``to_path.path_problem``). None: no such check (a path not started from
+        measured wheels, as ``icrsync optimum``'s guesses).
+    """
+
+    positions: np.ndarray
+    limits: SteeringLimits
+    chart: str
+    options: TOOptions
+    rate_tolerance: float = 0.0
+    reference: np.ndarray | None = None
 
 
 def limits_for_plan(limits: SteeringLimits, options: TOOptions) -> tuple[float, float]:

@@ -37,7 +37,7 @@ import numpy as np
 from . import kinematics as kin
 from .actuators import rest_to_rest_time
 from .model import SteeringLimits
-from .to_options import TOOptions, limits_for_plan
+from .to_options import PathSetting, TOOptions, limits_for_plan
 from .to_path import BezierPath, angle_derivatives, sample_path, straight_path
 from .to_search import brake_leg, optimise_path
 from .to_timing import Leg, Profile, evaluate_path
@@ -257,7 +257,8 @@ def plan_transition(
         qdot0 = np.zeros(2)
         rate0 = np.zeros_like(rate0)
     jump_tol = options.accel_margin * limits.max_accel * period
-    found = _Candidates(positions, limits, chart, q1, period, jump_tol, options, reference)
+    setting = PathSetting(positions, limits, chart, options, jump_tol, reference)
+    found = _Candidates(setting, q1, period)
     d = q1 - q0
     D2 = float(d @ d)
     if D2 > 1e-18:
@@ -265,9 +266,7 @@ def plan_transition(
         jump = float(np.max(np.abs(rate0 - J0 @ d * lamdot0)))
         found.single("straight", straight_path(q0, q1), lamdot0, jump, J0, rate0)
     if options.optimise or not found.items:
-        bez, lamdot0, _, used = optimise_path(
-            positions, limits, chart, q0, qdot0, q1, options, jump_tol, reference
-        )
+        bez, lamdot0, _, used = optimise_path(setting, q0, qdot0, q1)
         found.evaluations += used
         found.single("bezier", bez, lamdot0, 0.0, J0, rate0)
     if moving:
@@ -279,13 +278,15 @@ class _Candidates:
     """The candidate plans of one :func:`plan_transition`, each checked as it is added.
 
     ``items`` holds ``(plan, sampled ratio)`` pairs; ``times`` and ``problems`` are the
-    ``Plan`` fields of the same names.
+    ``Plan`` fields of the same names. The setting's ``rate_tolerance`` is the plan's
+    tolerance for a rate jump at the start, rad/s.
     """
 
-    def __init__(self, positions, limits, chart, q1, period, jump_tol, options, reference):
-        self.positions, self.limits, self.chart, self.q1 = positions, limits, chart, q1
-        self.period, self.jump_tol = period, jump_tol
-        self.options, self.reference = options, reference
+    def __init__(self, setting: PathSetting, q1: np.ndarray, period: float) -> None:
+        self.setting, self.q1, self.period = setting, q1, period
+        self.positions, self.limits, self.chart = setting.positions, setting.limits, setting.chart
+        self.options, self.reference = setting.options, setting.reference
+        self.jump_tol = setting.rate_tolerance
         self.times: dict = {}
         self.problems: dict = {}
         self.items: list[tuple[Plan, float]] = []
@@ -314,17 +315,7 @@ class _Candidates:
 
     def single(self, kind, path: BezierPath, lamdot0: float, jump: float, J0, rate0) -> None:
         """Time one path on the fine grid and add it (``J0``, ``rate0``: the start's)."""
-        profile, problem, _ = evaluate_path(
-            self.positions,
-            self.limits,
-            self.chart,
-            path,
-            lamdot0,
-            self.options.grid,
-            self.options,
-            self.jump_tol,
-            self.reference,
-        )
+        profile, problem, _ = evaluate_path(self.setting, path, lamdot0, self.options.grid)
         if profile is not None and profile.start_clamped:
             start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
             jump = max(jump, float(np.max(np.abs(rate0 - start_rate))))
@@ -334,9 +325,7 @@ class _Candidates:
     def brake_then_go(self, q0: np.ndarray, qdot0: np.ndarray) -> None:
         """Add ``brake+...``: :func:`brake_leg` to rest, then the best plan from there."""
         positions, limits, chart = self.positions, self.limits, self.chart
-        brake, used = brake_leg(
-            positions, limits, chart, q0, qdot0, self.options, self.jump_tol, self.reference
-        )
+        brake, used = brake_leg(self.setting, q0, qdot0)
         self.evaluations += used
         if brake is None:
             self.problems["brake"] = "no braking leg along the current velocity is feasible"

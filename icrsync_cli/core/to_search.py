@@ -14,8 +14,7 @@ import math
 import numpy as np
 
 from . import kinematics as kin
-from .model import SteeringLimits
-from .to_options import TOOptions, limits_for_plan
+from .to_options import PathSetting, limits_for_plan
 from .to_path import BezierPath, bezier_from_params, chord_frame, elevated, straight_path
 from .to_timing import Leg, Profile, evaluate_path
 
@@ -30,15 +29,7 @@ PENALTY = 1e6
 
 
 def optimise_path(
-    positions: np.ndarray,
-    limits: SteeringLimits,
-    chart: str,
-    q0: np.ndarray,
-    qdot0: np.ndarray,
-    q1: np.ndarray,
-    options: TOOptions,
-    rate_tolerance: float = 0.0,
-    reference: np.ndarray | None = None,
+    setting: PathSetting, q0: np.ndarray, qdot0: np.ndarray, q1: np.ndarray
 ) -> tuple[BezierPath, float, float, int]:
     """Cubic Bézier from ``q0`` to ``q1`` that minimises the TOPP time (coarse grid).
 
@@ -48,8 +39,16 @@ def optimise_path(
     ``options.stall_evaluations`` in a row gain nothing, :func:`_nelder_mead`),
     starting from the straight path (at rest) or the straight-ish Bézier tangent to
     the start velocity (moving).
-    Refused paths cost ``1e6`` s. ``rate_tolerance`` (rad/s) and ``reference`` (the
-    wheels' start angles) are passed to :func:`evaluate_path`.
+    Refused paths cost ``1e6`` s. Each path is timed by :func:`evaluate_path`
+    against ``setting``, whose options give the grids and budgets.
+
+    Parameters
+    ----------
+    setting : PathSetting
+    q0, qdot0 : (2,) ndarray
+        The start, chart units and per s.
+    q1 : (2,) ndarray
+        The target (at rest), chart units.
 
     Returns
     -------
@@ -62,20 +61,20 @@ def optimise_path(
     """
     speed = float(np.hypot(*qdot0))
     moving = speed > 1e-12
+    options = setting.options
     count = [0]
     best = [None, 0.0, math.inf]
-    timed = (positions, limits, chart, options.coarse_grid, options, rate_tolerance, reference)
 
     def cost(z: np.ndarray) -> float:
         count[0] += 1
         path, lamdot0 = bezier_from_params(z, q0, q1, qdot0, moving)
-        time = _path_time(path, lamdot0, *timed)
+        time = _path_time(setting, path, lamdot0, options.coarse_grid)
         if time < best[2]:
             best[:] = [path, lamdot0, time]
         return min(time, PENALTY)
 
     if moving:
-        seeds = _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options)
+        seeds = _first_leg_seeds(setting, q0, qdot0, q1)
         scored = [(cost(np.array([r, 0.0, 0.0])), r) for r in seeds]
         z0 = np.array([min(scored)[1], 0.0, 0.0])
     else:
@@ -86,21 +85,13 @@ def optimise_path(
     if path is None:
         path, lamdot0 = bezier_from_params(z0, q0, q1, qdot0, moving)
     elif not moving:
-        path, used = refine_path(positions, limits, chart, path, options, rate_tolerance, reference)
+        path, used = refine_path(setting, path)
         count[0] += used
     return path, lamdot0, t, count[0]
 
 
-def refine_path(
-    positions: np.ndarray,
-    limits: SteeringLimits,
-    chart: str,
-    path: BezierPath,
-    options: TOOptions,
-    rate_tolerance: float = 0.0,
-    reference: np.ndarray | None = None,
-) -> tuple[BezierPath, int]:
-    """A rest-to-rest path raised to ``options.refine_degree`` and optimised again.
+def refine_path(setting: PathSetting, path: BezierPath) -> tuple[BezierPath, int]:
+    """A rest-to-rest path raised to ``setting.options.refine_degree`` and optimised again.
 
     The path is elevated (the same curve, so the search starts where the cubic's
     ended) and its inner control points moved by Nelder–Mead, in units of the chord
@@ -108,11 +99,20 @@ def refine_path(
     segments, with at most ``options.refine_evaluations`` evaluations. The best
     path evaluated is returned: never slower on that grid than ``path``.
 
+    Parameters
+    ----------
+    setting : PathSetting
+        What each candidate is checked and timed against; its options give the
+        degree, the grid and the budget.
+    path : BezierPath
+        A rest-to-rest path, chart units.
+
     Returns
     -------
     path : BezierPath
     evaluations : int
     """
+    options = setting.options
     if options.refine_degree <= path.degree or options.refine_evaluations <= 0:
         return path, 0
     start = elevated(path, options.refine_degree)
@@ -122,12 +122,11 @@ def refine_path(
     inner = start.control[1:-1]
     count = [0]
     best: list = [start, math.inf]
-    timed = (positions, limits, chart, options.refine_grid, options, rate_tolerance, reference)
 
     def cost(z: np.ndarray) -> float:
         count[0] += 1
         candidate = BezierPath(np.vstack([q0, inner + z.reshape(-1, 2) @ frame, q1]))
-        time = _path_time(candidate, 0.0, *timed)
+        time = _path_time(setting, candidate, 0.0, options.refine_grid)
         if time < best[1]:
             best[:] = [candidate, time]
         return min(time, PENALTY)
@@ -141,11 +140,9 @@ def refine_path(
     return (best[0] if math.isfinite(best[1]) else path), count[0]
 
 
-def _path_time(path, lamdot0, positions, limits, chart, segments, options, tolerance, reference):
+def _path_time(setting: PathSetting, path: BezierPath, lamdot0: float, segments: int) -> float:
     """A path's TOPP time on ``segments`` (:func:`evaluate_path`), s; inf if refused."""
-    profile, problem, _ = evaluate_path(
-        positions, limits, chart, path, lamdot0, segments, options, tolerance, reference
-    )
+    profile, problem, _ = evaluate_path(setting, path, lamdot0, segments)
     return math.inf if problem is not None or profile is None else profile.total_time
 
 
@@ -190,31 +187,22 @@ def _nelder_mead(cost, z0: np.ndarray, budget: int, stall: int, step: float = 0.
         pass
 
 
-def _first_leg_seeds(positions, limits, chart, q0, qdot0, q1, options) -> list[float]:
+def _first_leg_seeds(setting: PathSetting, q0, qdot0, q1) -> list[float]:
     """Seeds of the moving start's ``r`` (``to_path.bezier_from_params``), best first tried.
 
     The first control leg sets λ̇(0): too short and the timing law cannot follow the
     start speed. The seeds come from the chart distance of a linear stop (and from the
     chord); :func:`optimise_path` keeps the best.
     """
-    _, acc = limits_for_plan(limits, options)
+    _, acc = limits_for_plan(setting.limits, setting.options)
     speed = float(np.hypot(*qdot0))
-    rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
+    rate = float(np.max(np.abs(kin.jacobian(setting.positions, q0, setting.chart) @ qdot0)))
     D, _ = chord_frame(q0, q1, qdot0)
     r_stop = math.log(max(3.0 * 0.5 * speed * rate / acc / D, 1e-6))
     return [0.0] + [r_stop + math.log(f) for f in (1.0, 1.5, 2.25, 0.7, 3.4, 5.0)]
 
 
-def brake_leg(
-    positions: np.ndarray,
-    limits: SteeringLimits,
-    chart: str,
-    q0: np.ndarray,
-    qdot0: np.ndarray,
-    options: TOOptions,
-    rate_tolerance: float = 0.0,
-    reference: np.ndarray | None = None,
-) -> tuple[Leg | None, int]:
+def brake_leg(setting: PathSetting, q0: np.ndarray, qdot0: np.ndarray) -> tuple[Leg | None, int]:
     """The shortest straight leg that brings a moving ICR to rest along its velocity.
 
     The path runs from ``q0`` along ``q̇0`` for a length ``L`` with start path speed
@@ -224,16 +212,10 @@ def brake_leg(
 
     Parameters
     ----------
-    positions : (N, 2) ndarray
-    limits : SteeringLimits
-    chart : str
+    setting : PathSetting
+        What each leg is checked and timed against (:func:`evaluate_path`).
     q0, qdot0 : (2,) ndarray
         Moving start, chart units and per s.
-    options : TOOptions
-    rate_tolerance : float
-        Passed to :func:`evaluate_path`, rad/s.
-    reference : (N,) ndarray, optional
-        The wheels' start angles, passed to :func:`evaluate_path`.
 
     Returns
     -------
@@ -247,16 +229,15 @@ def brake_leg(
     if speed <= 0.0:
         return None, 0
     v = qdot0 / speed
-    _, acc = limits_for_plan(limits, options)
-    rate = float(np.max(np.abs(kin.jacobian(positions, q0, chart) @ qdot0)))
+    options = setting.options
+    _, acc = limits_for_plan(setting.limits, options)
+    rate = float(np.max(np.abs(kin.jacobian(setting.positions, q0, setting.chart) @ qdot0)))
     count = [0]
 
     def attempt(L: float, segments: int) -> tuple[Profile | None, BezierPath]:
         count[0] += 1
         path = straight_path(q0, q0 + L * v)
-        profile, problem, _ = evaluate_path(
-            positions, limits, chart, path, speed / L, segments, options, rate_tolerance, reference
-        )
+        profile, problem, _ = evaluate_path(setting, path, speed / L, segments)
         return (profile if problem is None else None), path
 
     # Start from the chart distance of a linear stop and grow gently: a frontier may

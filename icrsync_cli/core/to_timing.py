@@ -37,8 +37,7 @@ from functools import cache
 
 import numpy as np
 
-from .model import SteeringLimits
-from .to_options import TOOptions, limits_for_plan
+from .to_options import PathSetting, limits_for_plan
 from .to_path import BezierPath, PathSamples, angle_rates, path_problem, sample_path
 
 #: |s_i'| below this (rad per unit λ) is treated as zero in the timing law: the wheel's
@@ -560,15 +559,7 @@ def _grid_and_speed(
 
 
 def evaluate_path(
-    positions: np.ndarray,
-    limits: SteeringLimits,
-    chart: str,
-    path: BezierPath,
-    lamdot_start: float,
-    segments: int,
-    options: TOOptions,
-    rate_tolerance: float = 0.0,
-    reference: np.ndarray | None = None,
+    setting: PathSetting, path: BezierPath, lamdot_start: float, segments: int
 ) -> tuple[Profile | None, str | None, PathSamples]:
     """Feasibility check and timing law of one path on an :func:`adapted_grid`.
 
@@ -579,23 +570,18 @@ def evaluate_path(
 
     Parameters
     ----------
-    positions : (N, 2) ndarray
-    limits : SteeringLimits
-        The actuator's limits (the margins of ``options`` are applied here).
-    chart : str
+    setting : PathSetting
+        The rover, the limits (the margins of its options are applied here), the
+        chart and the start reference for :func:`path_problem`. A start speed above
+        the first controllable set is accepted (and clamped) when the wheel-rate jump
+        it causes is at most ``setting.rate_tolerance``, rad/s: a moving start taken
+        between the grid points of the previous plan may sit a hair above the
+        velocity limit.
     path : BezierPath
     lamdot_start : float
         Path speed at the start, 1/s.
     segments : int
         Grid segments.
-    options : TOOptions
-    rate_tolerance : float
-        A start speed above the first controllable set is accepted (and clamped)
-        when the wheel-rate jump it causes is at most this, rad/s: a moving start
-        taken between the grid points of the previous plan may sit a hair above the
-        velocity limit.
-    reference : (N,) ndarray, optional
-        The wheels' angles at the start, for :func:`path_problem`.
 
     Returns
     -------
@@ -604,18 +590,24 @@ def evaluate_path(
     problem : str or None
     samples : PathSamples
     """
+    positions, chart, options = setting.positions, setting.chart, setting.options
     # The grid's dense samples are the cusp check's: 4 per segment.
     lam, speed = _grid_and_speed(positions, path, chart, segments, 4)
     samples = sample_path(positions, path, lam, chart)
     problem = path_problem(
-        samples, limits, chart, options.wheel_margin, options.pole_margin, reference
+        samples,
+        setting.limits,
+        chart,
+        options.wheel_margin,
+        options.pole_margin,
+        setting.reference,
     )
     if problem is None:
         if float(np.min(speed)) < options.min_speed_ratio * float(np.max(speed)):
             problem = "the path has a cusp (its parameter speed nearly vanishes)"
     if problem is not None:
         return None, problem, samples
-    om, acc = limits_for_plan(limits, options)
+    om, acc = limits_for_plan(setting.limits, options)
     profile = time_optimal_profile(
         samples.s_prime, samples.s_second, lam, om, acc, lamdot_start=lamdot_start
     )
@@ -623,6 +615,6 @@ def evaluate_path(
         return profile, "no timing law meets the limits along this path", samples
     if profile.start_clamped:
         jump = abs(lamdot_start - profile.lamdot[0]) * float(np.max(np.abs(samples.s_prime[0])))
-        if jump > rate_tolerance:
+        if jump > setting.rate_tolerance:
             return profile, "the path cannot be followed from the current speed", samples
     return profile, None, samples
