@@ -1,9 +1,11 @@
-"""The timing law's compiled passes and the planner's cached Bézier basis.
+"""The planner's compiled loops and its cached Bézier basis.
 
-``to_timing``'s backward and forward passes are plain Python loops that numba compiles
-(``to_timing._compiled``). Compiling must not change a bit: the same source run by the
-interpreter is the reference, on random rows of every kind (curved rows whose
-``1 + 2Δm`` is negative, a moving end, empty sets). The Bernstein basis is cached by
+``to_timing``'s stage rows and backward and forward passes, and ``to_path``'s angle
+derivatives, are plain Python loops that numba compiles (``core.compiled``).
+Compiling must not change a bit: the same source run by the interpreter is the
+reference, on random rows of every kind (curved rows whose ``1 + 2Δm`` is negative, a
+moving end, empty sets) and on random curves in both charts (through a wheel's own
+position in the cartesian one). The Bernstein basis is cached by
 its parameters' bytes (``to_path.bernstein``); it must equal the textbook formula on
 any grid and never hand out an array a caller could change. ``sm`` and the CLI's
 start-up must not import numba.
@@ -22,8 +24,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from icrsync_cli.core import kinematics as kin
 from icrsync_cli.core import to_timing
-from icrsync_cli.core.to_path import bernstein
+from icrsync_cli.core.compiled import compiled
+from icrsync_cli.core.to_path import _axis_derivatives, angle_derivatives, angle_rates, bernstein
 from icrsync_cli.core.to_timing import (
     _backward_pass,
     _compiled,
@@ -104,6 +108,52 @@ def test_compiled_rows_are_bit_identical_to_the_interpreted_source(seed, S, R, k
             rows(alpha, beta, 0.0302, to_timing._TINY_SLOPE, m, half, cap)
         outputs.append(m.tobytes() + half.tobytes() + cap.tobytes())
     assert outputs[0] == outputs[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 120),
+    st.integers(1, 8),
+    st.sampled_from([kin.CARTESIAN, kin.UNISPHERE]),
+    st.booleans(),
+    st.sampled_from([1e-6, 1.0, 1e3]),
+)
+def test_compiled_angle_derivatives_are_bit_identical_to_the_interpreted_source(
+    seed, M, N, chart, second, scale
+):
+    """``s'``, ``s''``, ``U`` and ``W`` along a random curve; in the cartesian chart the
+    first sample is a wheel's own position, where they are NaN."""
+    rng = np.random.default_rng(seed)
+    wx, wy = rng.uniform(-1.0, 1.0, N), rng.uniform(-1.0, 1.0, N)
+    q = rng.uniform(-3.0, 3.0, (M, 2)) * scale
+    q[0] = wx[0], wy[0]
+    v, a = rng.normal(size=(M, 2)), rng.normal(size=(M, 2))
+    outputs = []
+    for kernel in (_axis_derivatives, compiled(_axis_derivatives)):
+        out = [np.full((M, N), 7.0) for _ in range(4)]
+        with np.errstate(all="ignore"):  # the interpreter warns where numba does not
+            kernel(wx, wy, q, v, a, chart == kin.UNISPHERE, second, *out)
+        outputs.append(b"".join(x.tobytes() for x in out))
+    assert outputs[0] == outputs[1]
+
+
+def test_angle_rates_are_angle_derivatives_first_output():
+    P = np.array([[0.7, 0.6], [0.7, -0.6], [-0.7, 0.6]])
+    q = np.array([[0.1, 0.2], [0.9, -0.3]])
+    v = np.array([[1.0, 0.5], [-0.2, 0.1]])
+    for chart in (kin.CARTESIAN, kin.UNISPHERE):
+        assert angle_rates(P, q, v, chart).tobytes() == (
+            angle_derivatives(P, q, v, np.zeros_like(q), chart)[1].tobytes()
+        )
+
+
+def test_angle_derivatives_refuse_an_unknown_chart_and_mismatched_curves():
+    P = np.zeros((3, 2))
+    with pytest.raises(ValueError, match="unknown chart 'polar'"):
+        angle_rates(P, np.zeros((2, 2)), np.zeros((2, 2)), "polar")
+    with pytest.raises(ValueError, match="same number of points"):
+        angle_derivatives(P, np.zeros((2, 2)), np.zeros((3, 2)), np.zeros((2, 2)), kin.CARTESIAN)
 
 
 @settings(max_examples=40, deadline=None)

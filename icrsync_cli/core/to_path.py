@@ -7,7 +7,8 @@ follow from eq. 1-4 (docs/theory.md §3), and a path is refused when it leaves a
 out of range, crosses a frontier ``W_i = 0`` (docs/theory.md §1) or brings the ICR
 near a wheel (:func:`path_problem`).
 
-Pure numpy. No I/O.
+numpy, with the angles' path derivatives a loop compiled by numba
+(:func:`.compiled.compiled`). No I/O.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import kinematics as kin
+from .compiled import compiled
 from .model import SteeringLimits
 
 
@@ -163,11 +165,13 @@ class PathSamples:
 def angle_derivatives(
     positions: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, chart: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Steering angles and their derivatives along a chart curve, vectorised.
+    """Steering angles and their derivatives along a chart curve.
 
     docs/theory.md §3 with ``v = dq`` and ``a = ddq``: ``s' = J v`` and
     ``s'' = J a + g(q, v)``, ``g_i = (U vᵀ∇²W v - W vᵀ∇²U v)/r2
-    - 2 (U Ẇ - W U̇)(U U̇ + W Ẇ)/r2²``.
+    - 2 (U Ẇ - W U̇)(U U̇ + W Ẇ)/r2²`` (:func:`_axis_derivatives`, compiled); the
+    angles themselves are ``kinematics.angles_from_UW``'s. On a wheel itself
+    (``r2 = 0``) the derivatives are NaN or inf.
 
     Parameters
     ----------
@@ -185,29 +189,9 @@ def angle_derivatives(
     U, W : (M, N) ndarray
     nz : (M,) ndarray
     """
-    q = np.asarray(q, float).reshape(-1, 2)
-    v = np.asarray(dq, float).reshape(-1, 2)
-    a = np.asarray(ddq, float).reshape(-1, 2)
-    U, W, Ud, Wd, nz, grad = _axis_motion(positions, q, v, chart)
-    if grad is None:  # cartesian: U, W are affine in q
-        Ua = a[:, 0:1]
-        Wa = a[:, 1:2]
-        vHU = vHW = 0.0
-    else:
-        dU0, dU1, dW0, dW1, st, ct, sp, cp = grad
-        v0, v1 = v[:, 0:1], v[:, 1:2]
-        Ua = dU0 * a[:, 0:1] + dU1 * a[:, 1:2]
-        Wa = dW0 * a[:, 0:1] + dW1 * a[:, 1:2]
-        vHU = -U * v0 * v0 - 2.0 * st * cp * v0 * v1 - ct * sp * v1 * v1
-        vHW = -W * v0 * v0 + 2.0 * ct * cp * v0 * v1 - st * sp * v1 * v1
-    r2 = U * U + W * W
-    cross = U * Wd - W * Ud
+    q, s_prime, s_second, U, W = _derivatives(positions, q, dq, ddq, chart, True)
     s = kin.angles_from_UW(U, W)
-    with np.errstate(divide="ignore", invalid="ignore"):  # NaN on a wheel itself
-        s_prime = cross / r2
-        s_second = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (U * Ud + W * Wd) / (
-            r2 * r2
-        )
+    nz = np.cos(q[:, 0]) if chart == kin.UNISPHERE else np.ones(q.shape[0])
     return s, s_prime, s_second, U, W, nz
 
 
@@ -225,36 +209,100 @@ def angle_rates(positions: np.ndarray, q: np.ndarray, dq: np.ndarray, chart: str
     (M, N) ndarray
         rad per unit of the curve parameter.
     """
-    q = np.asarray(q, float).reshape(-1, 2)
-    U, W, Ud, Wd, _, _ = _axis_motion(positions, q, np.asarray(dq, float).reshape(-1, 2), chart)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (U * Wd - W * Ud) / (U * U + W * W)
+    return _derivatives(positions, q, dq, None, chart, False)[1]
 
 
-def _axis_motion(positions: np.ndarray, q: np.ndarray, v: np.ndarray, chart: str):
-    """``U, W`` (M, N) of docs/theory.md §1 along a curve, their rates along ``v``, ``n_z``
-    (M,), and for the unisphere the partials and trigonometry the second order needs."""
-    wx = positions[None, :, 0]
-    wy = positions[None, :, 1]
-    if chart == kin.CARTESIAN:
-        U = q[:, 0:1] - wx
-        W = q[:, 1:2] - wy
-        Ud = np.broadcast_to(v[:, 0:1], U.shape)
-        Wd = np.broadcast_to(v[:, 1:2], W.shape)
-        return U, W, Ud, Wd, np.ones(q.shape[0]), None
-    if chart == kin.UNISPHERE:
-        phi, theta = q[:, 0:1], q[:, 1:2]
-        sp, cp = np.sin(phi), np.cos(phi)
-        st, ct = np.sin(theta), np.cos(theta)
-        U = ct * sp - wx * cp
-        W = st * sp - wy * cp
-        dU0, dU1 = ct * cp + wx * sp, -st * sp
-        dW0, dW1 = st * cp + wy * sp, ct * sp
-        v0, v1 = v[:, 0:1], v[:, 1:2]
-        Ud = dU0 * v0 + dU1 * v1
-        Wd = dW0 * v0 + dW1 * v1
-        return U, W, Ud, Wd, cp[:, 0], (dU0, dU1, dW0, dW1, st, ct, sp, cp)
-    raise ValueError(f"unknown chart {chart!r}")
+def _derivatives(positions, q, dq, ddq, chart: str, second: bool):
+    """Shapes checked, outputs allocated, :func:`_axis_derivatives` run (compiled).
+
+    Returns ``q`` (M, 2) and ``s'``, ``s''`` (unset when not ``second``), ``U``, ``W``,
+    each (M, N).
+    """
+    if chart not in (kin.CARTESIAN, kin.UNISPHERE):
+        raise ValueError(f"unknown chart {chart!r}")
+    q = np.ascontiguousarray(np.asarray(q, float).reshape(-1, 2))
+    v = np.ascontiguousarray(np.asarray(dq, float).reshape(-1, 2))
+    a = v if ddq is None else np.ascontiguousarray(np.asarray(ddq, float).reshape(-1, 2))
+    if v.shape != q.shape or a.shape != q.shape:
+        raise ValueError("q, dq and ddq must have the same number of points")
+    P = np.asarray(positions, float)
+    shape = (q.shape[0], P.shape[0])
+    s1, s2, U, W = (np.empty(shape) for _ in range(4))
+    kernel = compiled(_axis_derivatives)
+    kernel(
+        np.ascontiguousarray(P[:, 0]),
+        np.ascontiguousarray(P[:, 1]),
+        q,
+        v,
+        a,
+        chart == kin.UNISPHERE,
+        second,
+        s1,
+        s2,
+        U,
+        W,
+    )
+    return q, s1, s2, U, W
+
+
+def _axis_derivatives(wx, wy, q, v, a, unisphere, second, s1_out, s2_out, U_out, W_out):
+    """The axis terms and the angles' path derivatives, a loop for numba.
+
+    docs/theory.md §1 and §3: for the cartesian chart ``U = q_x - x_i``,
+    ``W = q_y - y_i``; for the unisphere ``U = cos θ sin φ - x_i cos φ`` and
+    ``W = sin θ sin φ - y_i cos φ`` with ``(φ, θ) = q``. Then ``s' = (U Ẇ - W U̇)/r2``
+    and (when ``second``) ``s'' = (U Ẅ - W Ü + U vᵀ∇²W v - W vᵀ∇²U v)/r2 - 2 (U Ẇ -
+    W U̇)(U U̇ + W Ẇ)/r2²``, ``r2 = U² + W²``. Written as scalars, in the order the
+    vectorised formulas rounded (tests/test_timing_compiled.py compares it with
+    itself interpreted).
+
+    Parameters
+    ----------
+    wx, wy : (N,) ndarray
+        Wheel positions, m, body frame.
+    q, v, a : (M, 2) ndarray
+        Chart points and their first and second derivatives along the curve (``a``
+        unread unless ``second``).
+    unisphere, second : bool
+    s1_out, s2_out, U_out, W_out : (M, N) ndarray
+        Written: ``s'``, ``s''`` (only when ``second``), ``U``, ``W``.
+    """
+    M, N = s1_out.shape
+    sp = cp = st = ct = 0.0
+    for m in range(M):
+        q0, q1, v0, v1 = q[m, 0], q[m, 1], v[m, 0], v[m, 1]
+        if unisphere:
+            sp, cp = math.sin(q0), math.cos(q0)
+            st, ct = math.sin(q1), math.cos(q1)
+        for n in range(N):
+            if unisphere:
+                U = ct * sp - wx[n] * cp
+                W = st * sp - wy[n] * cp
+                dU0, dU1 = ct * cp + wx[n] * sp, -st * sp
+                dW0, dW1 = st * cp + wy[n] * sp, ct * sp
+                Ud = dU0 * v0 + dU1 * v1
+                Wd = dW0 * v0 + dW1 * v1
+            else:
+                U, W = q0 - wx[n], q1 - wy[n]
+                dU0 = dU1 = dW0 = dW1 = 0.0
+                Ud, Wd = v0, v1
+            r2 = U * U + W * W
+            cross = U * Wd - W * Ud
+            s1_out[m, n] = cross / r2
+            U_out[m, n] = U
+            W_out[m, n] = W
+            if second:
+                a0, a1 = a[m, 0], a[m, 1]
+                if unisphere:
+                    Ua = dU0 * a0 + dU1 * a1
+                    Wa = dW0 * a0 + dW1 * a1
+                    vHU = -U * v0 * v0 - 2.0 * st * cp * v0 * v1 - ct * sp * v1 * v1
+                    vHW = -W * v0 * v0 + 2.0 * ct * cp * v0 * v1 - st * sp * v1 * v1
+                else:  # U, W affine in q
+                    Ua, Wa, vHU, vHW = a0, a1, 0.0, 0.0
+                s2_out[m, n] = (U * Wa - W * Ua + U * vHW - W * vHU) / r2 - 2.0 * cross * (
+                    U * Ud + W * Wd
+                ) / (r2 * r2)
 
 
 def sample_path(positions: np.ndarray, path: BezierPath, lam: np.ndarray, chart: str):

@@ -26,17 +26,17 @@ with ``beta = 0`` bounds ``x`` alone (:func:`_acceleration_rows`).
    forward / maximum-deceleration backward integration, taking the minimum.
 
 numpy, with its three loops (the stage rows and the two passes) compiled by numba
-(:func:`_compiled`). No I/O.
+(:func:`.compiled.compiled`). No I/O.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 
+from .compiled import compiled as _compiled
 from .to_options import PathSetting, limits_for_plan
 from .to_path import BezierPath, PathSamples, angle_rates, path_problem, sample_path
 
@@ -179,7 +179,7 @@ def _acceleration_rows(alpha: np.ndarray, beta: np.ndarray, a_max: float):
 
 
 def _rows_pass(alpha, beta, a_max, tiny, m_out, half_out, cap_out):
-    """:func:`_acceleration_rows`' loops, for numba (:func:`_compiled`).
+    """:func:`_acceleration_rows`' loops, for numba (:func:`.compiled.compiled`).
 
     ``|beta| < tiny`` counts as zero (``m`` and ``half`` then use ``tiny``); a NaN
     pair makes the stage's cap NaN, as a numpy minimum would.
@@ -251,7 +251,7 @@ def _controllable_sets(m, half, two_d, x_max, x_end: float):
     Row i gives ``x_{k+1} = c x + 2Δ(u - m x)`` with ``c = 1 + 2Δ m``, so it bounds
     ``x_k`` by ``(x_lo[k+1] - w) / c`` and ``(x_hi[k+1] + w) / c``, ``w = 2Δ half``
     (swapped for ``c < 0``). The pass is :func:`_backward_pass`, compiled
-    (:func:`_compiled`).
+    (:func:`.compiled.compiled`).
     """
     lo, hi = np.empty(two_d.size + 1), np.empty(two_d.size + 1)
     feasible = _compiled(_backward_pass)(m, half, two_d, x_max, float(x_end), _SET_TOL, lo, hi)
@@ -261,7 +261,7 @@ def _controllable_sets(m, half, two_d, x_max, x_end: float):
 def _backward_pass(m, half, two_d, x_max, x_end, set_tol, lo_out, hi_out):
     """:func:`_controllable_sets`' loop: fills ``lo_out, hi_out``; True when feasible.
 
-    Scalar loops over stages and rows, written for numba (:func:`_compiled`); every
+    Scalar loops over stages and rows, written for numba (:func:`.compiled.compiled`); every
     operation is one IEEE double operation in a fixed order.
 
     Parameters
@@ -330,7 +330,7 @@ def _greedy_forward(m, half, two_d, x_lo, x_hi, x_start: float) -> np.ndarray:
 
 
 def _forward_pass(m, half, two_d, x_lo, x_hi, x_start, x_out):
-    """:func:`_greedy_forward`'s loop, for numba (:func:`_compiled`).
+    """:func:`_greedy_forward`'s loop, for numba (:func:`.compiled.compiled`).
 
     Parameters
     ----------
@@ -358,28 +358,6 @@ def _forward_pass(m, half, two_d, x_lo, x_hi, x_start, x_out):
         y = xk + two_d[k] * u
         xk = y if y > 0.0 else 0.0
         x_out[k + 1] = xk
-
-
-@cache
-def _compiled(function):
-    """``function`` compiled by numba (imported here, on the first timing law).
-
-    The stage rows and the two passes are short scalar loops (2N rows at each of K
-    stages, 12 x 400 on the fine grid). Interpreted, the passes alone took a quarter
-    (coarse grid) to two fifths (fine grid) of a path's evaluation. Compiled, they
-    are the same IEEE operations in the same order (no ``fastmath``; numpy's error
-    model, so a division by zero gives inf as numpy does), and their results are
-    bit-identical (tests/test_timing_compiled.py). numba is imported lazily so that
-    ``sm``, ``nm`` and the CLI's start-up do not pay for it.
-    """
-    import numba
-
-    try:
-        return numba.njit(cache=True, error_model="numpy")(function)
-    except RuntimeError:
-        # No writable cache beside the module nor in the user's cache directory (a
-        # read-only install): compile in memory, once per process.
-        return numba.njit(cache=False, error_model="numpy")(function)
 
 
 def _checked_inputs(s_prime, s_second, lam_grid, omega_max: float, a_max: float):
