@@ -29,10 +29,12 @@ from icrsync_cli.core import to_timing
 from icrsync_cli.core.compiled import compiled
 from icrsync_cli.core.to_path import _axis_derivatives, angle_derivatives, angle_rates, bernstein
 from icrsync_cli.core.to_timing import (
+    _arc_length,
     _backward_pass,
     _compiled,
     _forward_pass,
     _limit_curves,
+    _row_peaks,
     _rows_pass,
 )
 
@@ -136,6 +138,28 @@ def test_compiled_angle_derivatives_are_bit_identical_to_the_interpreted_source(
             kernel(wx, wy, q, v, a, chart == kin.UNISPHERE, second, *out)
         outputs.append(b"".join(x.tobytes() for x in out))
     assert outputs[0] == outputs[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 500), st.integers(1, 8), st.booleans())
+def test_the_grid_loops_are_numpys_max_and_cumulative_trapezoids(seed, M, N, nan):
+    """``adapted_grid``'s two loops, compiled and interpreted, against the numpy
+    expressions of their definition, bit for bit (a NaN row stays NaN)."""
+    rng = np.random.default_rng(seed)
+    rates = rng.normal(size=(M, N)) * 10 ** rng.uniform(-3, 3)
+    if nan:
+        rates[rng.integers(M), rng.integers(N)] = np.nan
+    lam = np.sort(rng.uniform(0.0, 1.0, M))
+    expected_peak = np.max(np.abs(rates), axis=1)
+    offset = 0.25 * float(np.mean(np.nan_to_num(expected_peak)))
+    p = expected_peak + offset
+    expected_length = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(lam))])
+    for peaks, arc in ((_row_peaks, _arc_length), (_compiled(_row_peaks), _compiled(_arc_length))):
+        peak, length = np.empty(M), np.empty(M)
+        peaks(rates, peak)
+        arc(expected_peak, offset, lam, length)
+        assert peak.tobytes() == expected_peak.tobytes()
+        assert length.tobytes() == expected_length.tobytes()
 
 
 def test_angle_rates_are_angle_derivatives_first_output():

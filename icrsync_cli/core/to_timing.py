@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -521,19 +522,77 @@ def _grid_and_speed(
     positions: np.ndarray, path: BezierPath, chart: str, segments: int, oversample: int = 4
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`adapted_grid` and the parameter speed ``|q'(λ)|`` on its dense samples."""
-    dense = np.linspace(0.0, 1.0, oversample * segments + 1)
+    dense = _unit_grid(oversample * segments + 1)
     dq = path.derivative(dense)
     speed = np.hypot(dq[:, 0], dq[:, 1])
-    rate = np.max(np.abs(angle_rates(positions, path.point(dense), dq, chart)), axis=1)
-    if not np.all(np.isfinite(rate)) or float(np.mean(rate)) <= 0.0:
+    peak = np.empty(dense.size)
+    _compiled(_row_peaks)(angle_rates(positions, path.point(dense), dq, chart), peak)
+    mean = float(np.mean(peak)) if np.all(np.isfinite(peak)) else math.nan
+    if not mean > 0.0:
         return np.linspace(0.0, 1.0, segments + 1), speed
-    rate = rate + 0.25 * float(np.mean(rate))
-    length = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(dense))])
+    length = np.empty(dense.size)
+    _compiled(_arc_length)(peak, 0.25 * mean, dense, length)
     grid = np.interp(np.linspace(0.0, length[-1], segments + 1), length, dense)
     grid[0], grid[-1] = 0.0, 1.0
     if np.any(np.diff(grid) <= 0.0):
         return np.linspace(0.0, 1.0, segments + 1), speed
     return grid, speed
+
+
+@lru_cache(maxsize=16)
+def _unit_grid(n: int) -> np.ndarray:
+    """``linspace(0, 1, n)``, read-only: every candidate path's dense samples."""
+    grid = np.linspace(0.0, 1.0, n)
+    grid.flags.writeable = False
+    return grid
+
+
+def _row_peaks(rates, peak_out):
+    """``max_i |rates[m, i]|`` of each row, a loop for numba; NaN if a row holds one.
+
+    Parameters
+    ----------
+    rates : (M, N) ndarray
+        Wheel rates along the path, rad per unit ``λ``.
+    peak_out : (M,) ndarray
+        Written.
+    """
+    M, N = rates.shape
+    for m in range(M):
+        peak = abs(rates[m, 0])
+        for n in range(1, N):
+            r = abs(rates[m, n])
+            if r > peak or r != r:  # once NaN, the row stays NaN (as numpy's max)
+                peak = r
+        peak_out[m] = peak
+
+
+def _arc_length(peak, offset, lam, length_out):
+    """The weighted arc length ``∫ (peak + offset) dλ`` by trapezoids, a loop for numba.
+
+    ``length_out[0] = 0`` and ``length_out[j]`` is the sum of the first j trapezoids
+    ``0.5 (p_{k+1} + p_k) (λ_{k+1} - λ_k)``, ``p = peak + offset``, added in order.
+
+    Parameters
+    ----------
+    peak : (M,) ndarray
+        Largest wheel rate at each sample, rad per unit ``λ``.
+    offset : float
+        Added to every sample (a quarter of the mean peak).
+    lam : (M,) ndarray
+        The samples' path parameters, increasing.
+    length_out : (M,) ndarray
+        Written.
+    """
+    length_out[0] = 0.0
+    total = 0.0
+    previous = peak[0] + offset
+    for k in range(peak.size - 1):
+        current = peak[k + 1] + offset
+        piece = 0.5 * (current + previous) * (lam[k + 1] - lam[k])
+        total = piece if k == 0 else total + piece
+        length_out[k + 1] = total
+        previous = current
 
 
 def evaluate_path(
