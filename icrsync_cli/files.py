@@ -94,11 +94,18 @@ def _kind(mode: int) -> str | None:
 
 
 def _check_target(path: Path) -> None:
-    """Refuse a target that exists and is not a regular file (a link is judged by its target)."""
+    """Refuse a target that exists and is not a regular file, or that is a link.
+
+    A link is named by what it points to when that is not a regular file (a link to
+    ``/dev/null`` is a device). A link to a regular file, or a dangling one, is refused
+    too: replacing the link would destroy a file that is not the user's to lose
+    (``/dev/stdout`` is a link to ``/proc/self/fd/1``, a regular file when stdout is
+    redirected to one), and writing through it is what the safe writes exist to avoid.
+    """
     try:
-        st = os.stat(path)  # follows links: a link to /dev/null is a device
+        st = os.stat(path)  # follows links
     except FileNotFoundError:
-        return  # absent, or a dangling link (replaced, never written through)
+        st = None  # absent, or a dangling link
     except OSError as err:
         if err.errno == errno.ELOOP:
             raise OutputError(path, "is a symbolic link loop") from None
@@ -107,9 +114,15 @@ def _check_target(path: Path) -> None:
         if err.errno == errno.ENOTDIR:
             raise OutputError(path, "a parent of this path is not a directory") from None
         raise OutputError(path, _reason(err)) from None
-    problem = _kind(st.st_mode)
+    problem = None if st is None else _kind(st.st_mode)
     if problem is not None:
         raise OutputError(path, problem)
+    if os.path.islink(path):
+        raise OutputError(
+            path,
+            "is a symbolic link; refusing to replace it (name the file it points to, "
+            "or a new file)",
+        )
 
 
 def _name_max(folder: Path) -> int:
@@ -166,16 +179,14 @@ def check_outputs(
     Raises
     ------
     OutputError
-        For the first output that is a directory, device, FIFO or socket, whose
-        parent is not a writable directory, whose name is too long, that resolves to
-        an input or to another output.
+        For the first output that resolves to an input or to another output, that is
+        a directory, device, FIFO, socket or symbolic link, whose parent is not a
+        writable directory or whose name is too long.
     """
     ins = [Path(p) for p in inputs if p is not None]
     seen: list[tuple[str, Path]] = []
     for what, raw in outputs:
         path = Path(raw)
-        _check_target(path)
-        _check_folder(path)
         for src in ins:
             if _same(path, src):
                 raise OutputError(
@@ -186,6 +197,9 @@ def check_outputs(
                 raise OutputError(
                     path, f"{what} is also {other_what}; give each output its own file"
                 )
+        # After the comparisons: a link to an input is named as the input it is.
+        _check_target(path)
+        _check_folder(path)
         seen.append((what, path))
 
 

@@ -109,18 +109,41 @@ def test_plot_refuses_a_fifo_where_a_figure_goes(tmp_path, a_log):
 
 
 @pytest.mark.parametrize("command", ["run --out", "run --summary", "sweep --out", "rerun --out"])
-def test_a_link_is_replaced_never_written_through(tmp_path, short, a_log, command):
-    """An output that is a symlink to a regular file: the link is replaced, the file it
-    pointed to keeps its bytes; the old ``<out>.part`` link trick does nothing."""
+@pytest.mark.parametrize("points_to", ["regular file", "dangling"])
+def test_a_link_is_refused_never_written_through_nor_replaced(
+    tmp_path, short, a_log, command, points_to
+):
+    """An output that is a symlink, even to a regular file or to nothing: neither the
+    link nor what it points to changes. Replacing the link was the old behaviour, and
+    as root ``--out /dev/stdout`` with stdout redirected to a file then replaced the
+    system's ``/dev/stdout`` link (to ``/proc/self/fd/1``) with the log."""
     victim = tmp_path / "victim.txt"
-    victim.write_bytes(VICTIM)
+    if points_to == "regular file":
+        victim.write_bytes(VICTIM)
     target = tmp_path / "out.dat"
     target.symlink_to(victim)
     (tmp_path / "out.dat.part").symlink_to(victim)
     result = _invoke(_commands(short, a_log, target)[command])
-    assert result.exit_code in (0, 1), result.output  # rerun: 1 = differs (another name)
-    assert victim.read_bytes() == VICTIM
-    assert target.is_file() and not target.is_symlink()
+    _one_line_error(result, target, "symbolic link")
+    assert target.is_symlink() and os.readlink(target) == str(victim)
+    if points_to == "regular file":
+        assert victim.read_bytes() == VICTIM
+    else:
+        assert not victim.exists()
+    assert not list(tmp_path.glob(".*.part"))
+
+
+def test_writing_a_file_refuses_a_link_planted_after_the_checks(tmp_path):
+    """The target is checked again when the finished file replaces it."""
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(VICTIM)
+    target = tmp_path / "out.bin"
+    out = files.AtomicFile(target)
+    out.file.write(b"new")
+    target.symlink_to(victim)
+    with pytest.raises(files.OutputError, match="symbolic link"):
+        out.commit()
+    assert victim.read_bytes() == VICTIM and target.is_symlink()
     assert not list(tmp_path.glob(".*.part"))
 
 
