@@ -30,6 +30,7 @@ __all__ = [
     "AtomicFile",
     "OutputError",
     "check_outputs",
+    "check_target",
     "output_path",
     "same_bytes",
     "write_bytes",
@@ -93,7 +94,7 @@ def _kind(mode: int) -> str | None:
     return "is not a regular file; refusing to replace it"
 
 
-def _check_target(path: Path) -> None:
+def check_target(path: Path) -> None:
     """Refuse a target that exists and is not a regular file, or that is a link.
 
     A link is named by what it points to when that is not a regular file (a link to
@@ -198,7 +199,7 @@ def check_outputs(
                     path, f"{what} is also {other_what}; give each output its own file"
                 )
         # After the comparisons: a link to an input is named as the input it is.
-        _check_target(path)
+        check_target(path)
         _check_folder(path)
         seen.append((what, path))
 
@@ -233,7 +234,7 @@ class AtomicFile:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.done = False
-        _check_target(self.path)
+        check_target(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(
@@ -263,7 +264,7 @@ class AtomicFile:
                 os.fsync(self.file.fileno())
             finally:
                 self.file.close()
-            _check_target(self.path)  # it may have changed since the work began
+            check_target(self.path)  # it may have changed since the work began
             os.replace(self.temp_path, self.path)
         except OutputError:
             self.temp_path.unlink(missing_ok=True)

@@ -49,7 +49,7 @@ from . import stopping as signals
 from .core.model import Plant, Rover, Sequence
 from .core.registry import CONTROLLERS
 from .experiment import NonFiniteError, RunRequest, execute
-from .files import AtomicFile, OutputError
+from .files import AtomicFile, OutputError, check_target
 from .inputs.config import ConfigError, rover_from_dict
 from .logs.recording import rover_to_dict
 from .report.reporting import arrival_ratios, unreached
@@ -488,17 +488,25 @@ def log_name_pattern(sequence_name: str) -> re.Pattern[str]:
 
 
 def check_log_dir(
-    logs: str | os.PathLike[str], sequence_name: str, inputs: Iterable[Any] = ()
+    logs: str | os.PathLike[str],
+    sequence_name: str,
+    inputs: Iterable[Any] = (),
+    runs: int = 0,
+    controllers: Iterable[str] = (),
 ) -> None:
-    """Refuse a ``--logs`` directory that is a file or that would overwrite an input.
+    """Refuse a ``--logs`` directory that is a file, or whose logs could not be written.
 
-    Checking every task's log would cost as much as planning a million runs; an input
-    can only be hit if it sits in ``logs`` under a name of :func:`log_name_pattern`.
+    Checking every task's log path would cost as much as planning a million runs, so
+    the folder is read once instead: an input is hit, or a log refused when written
+    (a link, FIFO, device or directory under a log's name, ``files.check_target``),
+    only by an entry of the folder with the name of one of this sweep's logs (run
+    index below ``runs``, one of ``controllers``; :func:`log_name_pattern`).
 
     Raises
     ------
     OutputError
-        When ``logs`` exists and is not a directory, or an input has a log's name in it.
+        When ``logs`` exists and is not a directory, or an input or an entry that is
+        not a regular file has a log's name in it.
     """
     folder = Path(logs)
     if folder.exists() and not folder.is_dir():
@@ -510,6 +518,16 @@ def check_log_dir(
         real = Path(os.path.realpath(src))
         if real.parent == Path(os.path.realpath(folder)) and pattern.fullmatch(real.name):
             raise OutputError(real, "an input of this sweep would be overwritten by a --logs log")
+    if not folder.is_dir():
+        return
+    width = max(3, len(str(runs - 1)))
+    names = re.compile(re.escape(sequence_name) + r"_run(\d+)_([A-Za-z0-9]+)\.mcap")
+    wanted = set(controllers)
+    with os.scandir(folder) as entries:
+        for entry in entries:
+            match = names.fullmatch(entry.name)
+            if match and len(match[1]) == width and int(match[1]) < runs and match[2] in wanted:
+                check_target(Path(entry.path))
 
 
 # ---------------------------------------------------------------------------------------

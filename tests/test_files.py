@@ -133,6 +133,36 @@ def test_a_link_is_refused_never_written_through_nor_replaced(
     assert not list(tmp_path.glob(".*.part"))
 
 
+@pytest.mark.parametrize("kind", ["link", "fifo", "directory"])
+def test_sweep_refuses_a_log_name_it_could_not_write_before_any_run(tmp_path, short, kind):
+    """A ``--logs`` entry under the name of one of this sweep's logs that is not a
+    regular file stops the sweep before its first run (it used to fail after the runs
+    before it, losing their rows); entries under other runs' or controllers' names
+    do not, and stay as they were."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(VICTIM)
+    blocking = logs / "short_run001_sm.mcap"
+    {
+        "link": lambda: blocking.symlink_to(victim),
+        "fifo": lambda: os.mkfifo(blocking),
+        "directory": blocking.mkdir,
+    }[kind]()
+    for other in ("short_run002_sm.mcap", "short_run001_to.mcap", "short_run1_sm.mcap"):
+        (logs / other).symlink_to(victim)
+    rows = tmp_path / "rows.csv"
+    args = ["sweep", short, "--runs", 2, "--workers", 1, "--out", rows, "--logs", logs]
+    _one_line_error(_invoke(args), blocking)
+    assert not rows.exists() and not (logs / "short_run000_sm.mcap").exists()
+    assert victim.read_bytes() == VICTIM
+    (blocking.rmdir if kind == "directory" else blocking.unlink)()
+    assert _invoke(args).exit_code == 0
+    assert rows.exists() and (logs / "short_run001_sm.mcap").is_file()
+    assert all((logs / o).is_symlink() for o in ("short_run002_sm.mcap", "short_run001_to.mcap"))
+    assert victim.read_bytes() == VICTIM
+
+
 def test_writing_a_file_refuses_a_link_planted_after_the_checks(tmp_path):
     """The target is checked again when the finished file replaces it."""
     victim = tmp_path / "victim.txt"
