@@ -86,14 +86,21 @@ def bernstein(degree: int, lam: np.ndarray | float) -> np.ndarray:
 def _basis(degree: int, lam_bytes: bytes) -> np.ndarray:
     """:func:`bernstein` of the parameters whose float64 bytes are ``lam_bytes``."""
     t = np.frombuffer(lam_bytes, dtype=float)[:, None]
-    k = np.arange(degree + 1)
-    basis = _binomials(degree) * t**k * (1.0 - t) ** (degree - k)
+    binomials, k, rest = _powers(degree)
+    basis = binomials * t**k * (1.0 - t) ** rest
     basis.flags.writeable = False
     return basis
 
 
-def _binomials(degree: int) -> np.ndarray:
-    return np.array([math.comb(degree, k) for k in range(degree + 1)], dtype=float)
+@lru_cache(maxsize=16)
+def _powers(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``C(d, k)``, ``k`` and ``d - k`` for k = 0..d: the basis's constant factors."""
+    k = np.arange(degree + 1)
+    binomials = np.array([math.comb(degree, j) for j in range(degree + 1)], dtype=float)
+    rest = degree - k
+    for array in (binomials, k, rest):
+        array.flags.writeable = False  # shared by every basis of this degree
+    return binomials, k, rest
 
 
 def elevated(path: BezierPath, degree: int) -> BezierPath:
