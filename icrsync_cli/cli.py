@@ -547,7 +547,7 @@ def compare(
         probe = RunRequest(seq, rover, "sm", 0, {}, out_dir, _attachments(path, rpath))
         _check_budget(path, probe, max_log_bytes)
     with _user_errors(ctx):
-        _remove_stale(out_dir)
+        _remove_stale(out_dir, [p for path, _, _, rpath in loaded for p in (path, rpath) if p])
     results, logs, stop = _compare_runs(
         ctx, jobs, out_dir, repeats, seed, no_estimator, log_format, max_log_bytes
     )
@@ -661,12 +661,16 @@ def _compare_figures(cells, logs: dict[str, list[Path]], out_dir: Path) -> list[
     return written
 
 
-def _remove_stale(out_dir: Path) -> None:
+def _remove_stale(out_dir: Path, inputs: list[Path]) -> None:
     """Remove the files an earlier ``compare`` listed in ``out_dir/summary.json``.
 
-    Only files that summary names, inside ``out_dir``, are touched; anything else in
-    the folder is the user's.
+    The list is not trusted (a summary copied with a folder, or edited, may name
+    anything): a listed file is removed only when it is inside ``out_dir``, is a
+    regular file and not a link, has a name ``compare`` writes (:func:`_compare_name`)
+    and is not an input of this command. Anything else in the folder is the user's.
     """
+    from .files import same_file
+
     summary = out_dir / "summary.json"
     try:
         files = json.loads(summary.read_text(encoding="utf-8")).get("files", [])
@@ -674,14 +678,32 @@ def _remove_stale(out_dir: Path) -> None:
         return
     root = out_dir.resolve()
     for rel in files if isinstance(files, list) else []:
-        if not isinstance(rel, str):
+        if not isinstance(rel, str) or not _compare_name(rel):
             continue
         path = out_dir / rel
+        if any(same_file(path, src) for src in inputs):
+            continue
         if root in path.resolve().parents and path.is_file() and not path.is_symlink():
             path.unlink()
             if path.parent != out_dir and not any(path.parent.iterdir()):
                 path.parent.rmdir()  # a per-sequence figure folder it emptied
     summary.unlink()
+
+
+def _compare_name(rel: str) -> bool:
+    """Whether ``rel`` (relative to ``--out-dir``) has the form of a file ``compare`` writes.
+
+    A log ``<name>.mcap``, a comparison figure ``compare_*.png``, or a per-sequence
+    figure ``<sequence>/<figure>.png`` (``report.plotting``'s names).
+    """
+    from .report.plotting import COMPARISON_FIGURES, FIGURES
+
+    parts = rel.split("/")
+    if any(part in ("", ".", "..") for part in parts):
+        return False
+    if len(parts) == 1:
+        return rel.endswith(".mcap") or rel in {f"{s}.png" for s in COMPARISON_FIGURES}
+    return len(parts) == 2 and parts[1] in {f"{f}.png" for f in FIGURES}
 
 
 def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool, logs=True):

@@ -33,6 +33,7 @@ __all__ = [
     "check_target",
     "output_path",
     "same_bytes",
+    "same_file",
     "write_bytes",
     "write_text",
 ]
@@ -155,7 +156,8 @@ def _check_folder(path: Path) -> None:
         raise OutputError(path, f"cannot write in {str(ancestor)!r}: {why}")
 
 
-def _same(a: Path, b: Path) -> bool:
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """Whether two paths name one file: the same resolved path, or hard links."""
     if os.path.realpath(a) == os.path.realpath(b):
         return True
     try:
@@ -189,12 +191,12 @@ def check_outputs(
     for what, raw in outputs:
         path = Path(raw)
         for src in ins:
-            if _same(path, src):
+            if same_file(path, src):
                 raise OutputError(
                     path, f"{what} is an input of this command; refusing to overwrite it"
                 )
         for other_what, other in seen:
-            if _same(path, other):
+            if same_file(path, other):
                 raise OutputError(
                     path, f"{what} is also {other_what}; give each output its own file"
                 )

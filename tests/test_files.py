@@ -7,6 +7,7 @@ each class of hostile path against each command that writes, not one example eac
 from __future__ import annotations
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -223,6 +224,32 @@ def test_the_rover_file_is_an_input_too(tmp_path, root):
     for args in (["--out", rover], ["--summary", rover], ["--rover", rover, "--out", rover]):
         _one_line_error(_invoke(["run", seq, *args]), "an input of this command")
     assert rover.read_bytes() == before
+
+
+def test_compare_removes_only_its_own_names_from_a_summary_it_did_not_write(tmp_path, root):
+    """``compare`` clears the files its earlier summary.json lists; a listed input of
+    this command (it deleted both, then failed), a file under another name, a path out
+    of the folder, or a link are left as they were."""
+    out = tmp_path / "out"
+    out.mkdir()
+    seq, rover = out / "my.yaml", out / "rover.yaml"
+    rover.write_bytes((root / "configs" / "exomars.yaml").read_bytes())
+    seq.write_text(SHORT.replace("mode:", "rover: rover.yaml\nmode:"))
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(VICTIM)
+    (out / "notes.txt").write_text("mine")
+    (out / "linked.mcap").symlink_to(victim)
+    (out / "stale_sm.mcap").write_text("an old log")
+    (out / "compare_rmse.png").write_text("an old figure")
+    listed = ["my.yaml", "rover.yaml", "notes.txt", "../victim.txt", "sub/../my.yaml"]
+    listed += ["linked.mcap", "stale_sm.mcap", "compare_rmse.png"]
+    (out / "summary.json").write_text(json.dumps({"files": listed}))
+    before = {p: p.read_bytes() for p in (seq, rover, victim, out / "notes.txt")}
+    result = _invoke(["compare", "sm", "--sequence", seq, "--out-dir", out, "--no-figures"])
+    assert result.exit_code == 0, result.output
+    assert {p: p.read_bytes() for p in before} == before
+    assert (out / "linked.mcap").is_symlink()
+    assert not (out / "stale_sm.mcap").exists() and not (out / "compare_rmse.png").exists()
 
 
 def test_rerun_log_out_log_is_refused(a_log):
