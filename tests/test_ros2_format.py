@@ -231,6 +231,30 @@ def test_an_output_that_is_not_a_bag_is_refused(inputs, tmp_path):
     assert result.exit_code == 2 and afile.read_text() == "x"
 
 
+@pytest.mark.parametrize("custom_data", ["recorded", "another tool's"])
+def test_a_rosbag2_recording_is_never_replaced(inputs, tmp_path, custom_data):
+    """A bag icrsync did not write (the shipped breadboard recording, or one whose
+    custom data is someone else's) is refused, byte for byte as it was, as
+    ``ros2 bag record`` refuses an existing folder; only an earlier run's bag is
+    replaced (``test_metadata_and_replacing_an_earlier_bag``)."""
+    import shutil
+
+    seq, _ = inputs
+    bag = tmp_path / "field_bag"
+    shutil.copytree(ROOT / "icrsync_cli" / "examples" / "breadboard_bag", bag)
+    if custom_data == "another tool's":
+        meta = bag / "metadata.yaml"
+        text = meta.read_text()
+        assert "custom_data: null" in text
+        meta.write_text(text.replace("custom_data: null", "custom_data: {recorder: x}"))
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
+    result = CliRunner().invoke(main, ["run", str(seq), "--format", "ros2", "--out", str(bag)])
+    assert result.exit_code == 2, result.output
+    errors = [ln for ln in result.stderr.splitlines() if ln.startswith("icrsync: error:")]
+    assert len(errors) == 1 and "did not write" in errors[0] and str(bag) in errors[0]
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+
+
 def test_compare_writes_bags(inputs, tmp_path):
     seq, _ = inputs
     result = CliRunner().invoke(

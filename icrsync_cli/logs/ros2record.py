@@ -73,11 +73,17 @@ def _rosbags():
     return Writer, StoragePlugin.MCAP, get_typestore(getattr(Stores, ROS_DISTRO))
 
 
-def check_bag_output(path: Path) -> None:
-    """Refuse an output path that is something other than a rosbag2 directory.
+#: Largest ``metadata.yaml`` read to tell an earlier run's bag from a recording, bytes.
+MAX_METADATA_BYTES = 1 << 20
 
-    A bag from an earlier run (a directory with ``metadata.yaml`` and storage files
-    only) is replaced; any other existing file or directory is left alone.
+
+def check_bag_output(path: Path) -> None:
+    """Refuse an output path that is something other than a bag of an earlier run.
+
+    A bag that icrsync wrote (a directory with ``metadata.yaml`` and storage files
+    only, whose ``custom_data`` holds the ``icrsync.run`` record) is replaced. Any
+    other existing file or directory is left alone, a rosbag2 recording above all:
+    ``ros2 bag record`` too refuses an existing output folder.
 
     Raises
     ------
@@ -91,10 +97,32 @@ def check_bag_output(path: Path) -> None:
         if "metadata.yaml" in names and all(
             n == "metadata.yaml" or n.endswith((".mcap", ".db3")) for n in names
         ):
-            return
+            if _written_by_icrsync(path / "metadata.yaml"):
+                return
+            raise OSError(
+                errno.EEXIST,
+                "is a rosbag2 directory that icrsync did not write (a recording?); "
+                "choose another --out",
+                str(path),
+            )
     raise OSError(
         errno.EEXIST, "exists and is not a rosbag2 directory; choose another --out", str(path)
     )
+
+
+def _written_by_icrsync(metadata: Path) -> bool:
+    """Whether a bag's ``metadata.yaml`` holds the ``icrsync.run`` custom data."""
+    import yaml  # the log layer's reader of rosbag2 metadata
+
+    try:
+        if not metadata.is_file() or metadata.stat().st_size > MAX_METADATA_BYTES:
+            return False
+        info = yaml.safe_load(metadata.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return False
+    info = info.get("rosbag2_bagfile_information") if isinstance(info, dict) else None
+    custom = info.get("custom_data") if isinstance(info, dict) else None
+    return isinstance(custom, dict) and isinstance(custom.get(CUSTOM_DATA_KEY), str)
 
 
 class Ros2BagWriter:
