@@ -210,6 +210,29 @@ def test_plot_names_the_topic_and_log_time_of_a_malformed_message(tmp_path, meta
     assert not (tmp_path / "f").exists() or not list((tmp_path / "f").iterdir())
 
 
+PLOT_BAD_METADATA = {
+    "a wheel x of 401 digits": ("rover", ["wheels", 0, "x"], "1" + "0" * 400),
+    "a wheel y of 309 digits": ("rover", ["wheels", 5, "y"], "-1" + "0" * 308),
+    "a repulsion of 1e400": ("rover", ["controller", "repulsion"], "1e400"),
+    "options nested 100,000 deep": ("controller_options", None, "[" * 100_000 + "]" * 100_000),
+    "sequence not JSON": ("sequence", None, "{duration: 1"),
+    "wheel names with a NaN token": ("wheels", None, "[NaN]"),
+}
+
+
+@pytest.mark.parametrize("case", list(PLOT_BAD_METADATA), ids=list(PLOT_BAD_METADATA))
+def test_plot_decodes_the_metadata_as_rerun_does(tmp_path, meta, case):
+    """The metadata values plot reads (wheel names and positions, repulsion, options,
+    sequence) are decoded with the reader's bounds: one line naming the key, where
+    an integer beyond the float range and deep nesting used to raise a traceback."""
+    key, path, value = PLOT_BAD_METADATA[case]
+    text = _rover_with(meta, path, value) if path is not None else value
+    good = b'{"t":1.5,"angle":[0.1,0.2,0.3,0.4,0.5,0.6],"rate":[0,0,0,0,0,0]}'
+    log = _log_with_message(tmp_path, {**meta, key: text}, "/steering/actual", good)
+    result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
+    _one_line(result, str(log), f"metadata.{key}")
+
+
 @pytest.mark.parametrize("topic", ["/sync", "/icr/plan", "/events", "/contact/forces"])
 def test_every_topic_the_figures_read_is_checked(tmp_path, meta, topic):
     log = _log_with_message(tmp_path, meta, topic, b'{"t": 1.5, "n": "x", "x": []}')

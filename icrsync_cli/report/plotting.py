@@ -25,7 +25,6 @@ comparison's cells.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -219,21 +218,30 @@ def _msg_xy(msgs: Sequence[Mapping[str, Any]]) -> np.ndarray:
     return xy
 
 
-def _json(meta: Mapping[str, str], key: str) -> Any:
+def _json(meta: Mapping[str, str], key: str, path: Path) -> Any:
+    """A metadata value decoded with the log reader's bounds; None when absent.
+
+    Decoded as ``rerun`` decodes it (``logio.decode_json``: size, depth, integers
+    beyond the float range, NaN tokens), so a value ``rerun`` refuses is refused here
+    too, in one line, instead of raising deep in the figures.
+    """
+    from icrsync_cli.inputs.config import MAX_FILE_BYTES
+    from icrsync_cli.logs.logio import decode_json
+
     raw = meta.get(key)
     if not isinstance(raw, str):
         return None
     try:
-        return json.loads(raw)
-    except ValueError:
-        return None
+        return decode_json(raw, max_bytes=MAX_FILE_BYTES)
+    except ValueError as err:
+        raise PlotError(f"{path}: metadata.{key}: unreadable JSON: {err}") from None
 
 
-def _wheels_of(meta: Mapping[str, str], rover: Any, width: int):
+def _wheels_of(meta: Mapping[str, str], rover: Any, width: int, path: Path):
     """Wheel names (from the metadata, else ``W1``...) and positions ((N, 2) m, or None
     unless every one is known) of a log's rover with ``width`` wheels."""
     rover_wheels = rover.get("wheels") if isinstance(rover, dict) else None
-    names = _json(meta, "wheels")
+    names = _json(meta, "wheels", path)
     if not (isinstance(names, list) and len(names) == width):
         names = None
         if isinstance(rover_wheels, list) and len(rover_wheels) == width:
@@ -283,17 +291,17 @@ class _Run:
         if width == 0:
             raise PlotError(f"{path}: /steering/actual has no 'angle' arrays")
 
-        rover = _json(meta, "rover") or {}
-        self.wheels, self.positions = _wheels_of(meta, rover, width)
+        rover = _json(meta, "rover", path) or {}
+        self.wheels, self.positions = _wheels_of(meta, rover, width, path)
 
         controller = rover.get("controller") if isinstance(rover, dict) else None
         eps = _num(controller.get("repulsion")) if isinstance(controller, dict) else math.nan
         self.repulsion = eps if math.isfinite(eps) else None
 
         self.controller = str(meta.get("controller") or "").strip()
-        options = _json(meta, "controller_options")
+        options = _json(meta, "controller_options", path)
         self.options: dict = options if isinstance(options, dict) else {}
-        seq = _json(meta, "sequence")
+        seq = _json(meta, "sequence", path)
         self.sequence: dict = seq if isinstance(seq, dict) else {}
         self.sequence_name = str(self.sequence.get("name") or meta.get("sequence_name") or "")
 
