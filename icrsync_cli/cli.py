@@ -1098,7 +1098,7 @@ def sweep(
     _check_outputs([("--out", out)], inputs=inputs)
     if logs_dir is not None:
         with _user_errors(ctx):
-            check_log_dir(logs_dir, seq.name, inputs, runs, controllers)
+            check_log_dir(logs_dir, seq.name, runs, controllers, inputs)
         _check_budget(sequence, RunRequest(seq, rover, "sm", 0, {}, logs_dir), max_log_bytes)
     workers = workers or os.cpu_count() or 1
     try:

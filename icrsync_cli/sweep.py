@@ -408,7 +408,6 @@ class SweepPlan:
 
     def __iter__(self):
         rng = np.random.default_rng(self.seed)
-        width = max(3, len(str(self.runs - 1)))
         for i in range(self.runs):
             params = {v.key: float(rng.uniform(v.lo, v.hi)) for v in self.varies}
             run_seed = int(rng.integers(_SEED_BOUND))
@@ -421,7 +420,7 @@ class SweepPlan:
             for c in self.controllers:
                 log = None
                 if self.logs is not None:
-                    log = self.logs / f"{self.sequence.name}_run{i:0{width}d}_{c}.mcap"
+                    log = self.logs / log_name(self.sequence.name, i, self.runs, c)
                 yield Task(
                     run=i,
                     controller=c,
@@ -482,17 +481,28 @@ def plan_sweep(
     return list(plan)
 
 
+def log_name(sequence_name: str, run: int, runs: int, controller: str) -> str:
+    """The file name of one task's log: ``<sequence>_run<i>_<controller>.mcap``.
+
+    The run index is zero-padded to the width of the sweep's last index (at least 3),
+    so that the logs of one sweep sort in run order.
+    """
+    width = max(3, len(str(runs - 1)))
+    return f"{sequence_name}_run{run:0{width}d}_{controller}.mcap"
+
+
 def log_name_pattern(sequence_name: str) -> re.Pattern[str]:
-    """File names :func:`plan_sweep` gives the per-task logs of ``sequence_name``."""
-    return re.compile(re.escape(sequence_name) + r"_run\d+_[A-Za-z0-9]+\.mcap")
+    """File names :func:`log_name` gives the logs of ``sequence_name`` (run index and
+    controller as groups 1 and 2)."""
+    return re.compile(re.escape(sequence_name) + r"_run(\d+)_([A-Za-z0-9]+)\.mcap")
 
 
 def check_log_dir(
     logs: str | os.PathLike[str],
     sequence_name: str,
+    runs: int,
+    controllers: Iterable[str],
     inputs: Iterable[Any] = (),
-    runs: int = 0,
-    controllers: Iterable[str] = (),
 ) -> None:
     """Refuse a ``--logs`` directory that is a file, or whose logs could not be written.
 
@@ -520,13 +530,13 @@ def check_log_dir(
             raise OutputError(real, "an input of this sweep would be overwritten by a --logs log")
     if not folder.is_dir():
         return
-    width = max(3, len(str(runs - 1)))
-    names = re.compile(re.escape(sequence_name) + r"_run(\d+)_([A-Za-z0-9]+)\.mcap")
     wanted = set(controllers)
     with os.scandir(folder) as entries:
         for entry in entries:
-            match = names.fullmatch(entry.name)
-            if match and len(match[1]) == width and int(match[1]) < runs and match[2] in wanted:
+            match = pattern.fullmatch(entry.name)
+            if not (match and match[2] in wanted and int(match[1]) < runs):
+                continue
+            if entry.name == log_name(sequence_name, int(match[1]), runs, match[2]):
                 check_target(Path(entry.path))
 
 

@@ -162,14 +162,27 @@ def test_the_grid_loops_are_numpys_max_and_cumulative_trapezoids(seed, M, N, nan
         assert length.tobytes() == expected_length.tobytes()
 
 
-def test_angle_rates_are_angle_derivatives_first_output():
-    P = np.array([[0.7, 0.6], [0.7, -0.6], [-0.7, 0.6]])
-    q = np.array([[0.1, 0.2], [0.9, -0.3]])
-    v = np.array([[1.0, 0.5], [-0.2, 0.1]])
-    for chart in (kin.CARTESIAN, kin.UNISPHERE):
-        assert angle_rates(P, q, v, chart).tobytes() == (
-            angle_derivatives(P, q, v, np.zeros_like(q), chart)[1].tobytes()
-        )
+@pytest.mark.parametrize("chart", [kin.CARTESIAN, kin.UNISPHERE])
+def test_angle_rates_are_the_path_derivative_of_the_angles(chart):
+    """``angle_rates`` against a central difference of the angles along a straight
+    chart path (``dq`` its constant tangent), away from the axis fold."""
+    P = np.array([[0.7, 0.6], [0.7, -0.6], [-0.7, 0.6], [-0.7, -0.6]])
+    q0, d = {kin.CARTESIAN: ([0.1, 0.2], [0.8, -0.5]), kin.UNISPHERE: ([1.0, 0.3], [0.4, 0.9])}[
+        chart
+    ]
+    q0, d = np.array(q0), np.array(d)
+    lam, h = np.linspace(0.05, 0.95, 19), 1e-6
+    tangent = np.tile(d, (lam.size, 1))
+
+    def angles(at):
+        q = q0 + at[:, None] * d
+        return angle_derivatives(P, q, tangent, np.zeros_like(tangent), chart)[0]
+
+    numeric = (angles(lam + h) - angles(lam - h)) / (2 * h)
+    unfolded = np.abs(angles(lam + h) - angles(lam - h)) < 0.1  # no ±pi/2 fold between
+    assert unfolded.mean() > 0.9
+    rates = angle_rates(P, q0 + lam[:, None] * d, tangent, chart)
+    np.testing.assert_allclose(rates[unfolded], numeric[unfolded], rtol=1e-6, atol=1e-7)
 
 
 def test_angle_derivatives_refuse_an_unknown_chart_and_mismatched_curves():

@@ -36,7 +36,7 @@ from .controllers import (
 from .estimation import DriveObserver
 from .margins import MarginAdapter
 from .model import Rover, SteeringLimits
-from .to_options import PathSetting, TOOptions
+from .to_options import PathSetting, TOOptions, rate_jump_tolerance
 from .to_plan import Plan, hold_plan, plan_transition
 from .to_search import brake_leg
 
@@ -376,7 +376,7 @@ class TimeOptimalController(ChartSetup):
         if self.route == kin.ROUTE_HOLD:
             # Every way to the target crosses a frontier: come to rest instead.
             options = self._options
-            jump_tol = options.accel_margin * self.limits.max_accel * self.T
+            jump_tol = rate_jump_tolerance(self.limits, options, self.T)
             setting = PathSetting(P, self.limits, self.chart, options, jump_tol, reference)
             brake, _ = brake_leg(setting, q0, qdot0)
             self.plan = (

@@ -164,6 +164,16 @@ class PathSetting:
     reference: np.ndarray | None = None
 
 
+def rate_jump_tolerance(limits: SteeringLimits, options: TOOptions, period: float) -> float:
+    """The wheel-rate jump a plan may make at a moving start, rad/s.
+
+    What the acceleration margin lets a unit absorb within one period,
+    ``accel_margin · A_max · T``: a moving start taken between the grid points of
+    the previous plan may sit that far off its rates (``PathSetting.rate_tolerance``).
+    """
+    return options.accel_margin * limits.max_accel * period
+
+
 def limits_for_plan(limits: SteeringLimits, options: TOOptions) -> tuple[float, float]:
     return (
         (1.0 - options.rate_margin) * limits.max_rate,

@@ -37,7 +37,7 @@ import numpy as np
 from . import kinematics as kin
 from .actuators import rest_to_rest_time
 from .model import SteeringLimits
-from .to_options import PathSetting, TOOptions, limits_for_plan
+from .to_options import PathSetting, TOOptions, limits_for_plan, rate_jump_tolerance
 from .to_path import BezierPath, angle_derivatives, sample_path, straight_path
 from .to_search import brake_leg, optimise_path
 from .to_timing import Leg, Profile, evaluate_path
@@ -256,7 +256,7 @@ def plan_transition(
     if not moving:
         qdot0 = np.zeros(2)
         rate0 = np.zeros_like(rate0)
-    jump_tol = options.accel_margin * limits.max_accel * period
+    jump_tol = rate_jump_tolerance(limits, options, period)
     setting = PathSetting(positions, limits, chart, options, jump_tol, reference)
     found = _Candidates(setting, q1, period)
     d = q1 - q0
@@ -284,9 +284,6 @@ class _Candidates:
 
     def __init__(self, setting: PathSetting, q1: np.ndarray, period: float) -> None:
         self.setting, self.q1, self.period = setting, q1, period
-        self.positions, self.limits, self.chart = setting.positions, setting.limits, setting.chart
-        self.options, self.reference = setting.options, setting.reference
-        self.jump_tol = setting.rate_tolerance
         self.times: dict = {}
         self.problems: dict = {}
         self.items: list[tuple[Plan, float]] = []
@@ -296,11 +293,11 @@ class _Candidates:
         """Check a candidate sampled at the period, and keep it with its verdict."""
         ratio = math.inf
         period = self.period
-        plan = Plan(self.chart, legs, kind, self.q1)
+        plan = Plan(self.setting.chart, legs, kind, self.q1)
         if legs and math.isfinite(plan.total_time):
-            angles = sampled_angles(self.positions, plan, period)
-            ratio = sampled_violation(angles, self.limits, period)
-        if problem is None and jump > self.jump_tol:
+            angles = sampled_angles(self.setting.positions, plan, period)
+            ratio = sampled_violation(angles, self.setting.limits, period)
+        if problem is None and jump > self.setting.rate_tolerance:
             problem = f"the path drops the start velocity (rate jump {jump:.3g} rad/s)"
         if problem is None and ratio > 1.0 + 1e-9:
             problem = f"sampled at {period:g} s the plan exceeds a limit ({ratio:.3f} of it)"
@@ -310,12 +307,12 @@ class _Candidates:
         if problem is not None:
             self.problems[kind] = problem
         self.items.append(
-            (Plan(self.chart, legs, kind, self.q1, problem is None, problem, jump), ratio)
+            (Plan(self.setting.chart, legs, kind, self.q1, problem is None, problem, jump), ratio)
         )
 
     def single(self, kind, path: BezierPath, lamdot0: float, jump: float, J0, rate0) -> None:
         """Time one path on the fine grid and add it (``J0``, ``rate0``: the start's)."""
-        profile, problem, _ = evaluate_path(self.setting, path, lamdot0, self.options.grid)
+        profile, problem, _ = evaluate_path(self.setting, path, lamdot0, self.setting.options.grid)
         if profile is not None and profile.start_clamped:
             start_rate = J0 @ path.derivative(0.0)[0] * profile.lamdot[0]
             jump = max(jump, float(np.max(np.abs(rate0 - start_rate))))
@@ -324,7 +321,7 @@ class _Candidates:
 
     def brake_then_go(self, q0: np.ndarray, qdot0: np.ndarray) -> None:
         """Add ``brake+...``: :func:`brake_leg` to rest, then the best plan from there."""
-        positions, limits, chart = self.positions, self.limits, self.chart
+        positions, limits, chart = self.setting.positions, self.setting.limits, self.setting.chart
         brake, used = brake_leg(self.setting, q0, qdot0)
         self.evaluations += used
         if brake is None:
@@ -335,7 +332,7 @@ class _Candidates:
         end = brake.path.end
         s_rest = kin.steering_angles(positions, end, chart)
         delta = kin.wrap_axis(kin.steering_angles(positions, self.q1, chart) - s_rest)
-        om, acc = limits_for_plan(limits, self.options)
+        om, acc = limits_for_plan(limits, self.setting.options)
         bound = rest_to_rest_time(delta, replace(limits, max_rate=om, max_accel=acc))
         if brake.duration + bound >= self.fastest():
             self.problems["brake"] = "braking first cannot beat the direct path"
@@ -349,9 +346,9 @@ class _Candidates:
             brake.path.end,
             np.zeros(2),
             self.q1,
-            replace(self.options, refine_evaluations=0),
+            replace(self.setting.options, refine_evaluations=0),
             self.period,
-            _end_angles(positions, brake.path, chart, self.reference),
+            _end_angles(positions, brake.path, chart, self.setting.reference),
         )
         self.evaluations += rest.evaluations
         self.add("brake+" + rest.kind, (brake, *rest.legs), 0.0, rest.problem)
@@ -369,7 +366,7 @@ class _Candidates:
             timed = [(p, r) for p, r in self.items if p.legs and math.isfinite(p.total_time)]
             if not timed:
                 return Plan(
-                    self.chart,
+                    self.setting.chart,
                     (),
                     "hold",
                     q0,
@@ -379,12 +376,12 @@ class _Candidates:
                     problems=self.problems,
                     evaluations=self.evaluations,
                 )
-            jump_tol = self.jump_tol
+            jump_tol = self.setting.rate_tolerance
             best, ratio = min(
                 timed, key=lambda c: (c[0].rate_jump > jump_tol, c[1], c[0].total_time)
             )
         return Plan(
-            self.chart,
+            self.setting.chart,
             best.legs,
             best.kind,
             self.q1,
