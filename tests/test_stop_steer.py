@@ -9,6 +9,7 @@ with sensor noise as well.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from icrsync_cli.core.actuators import command_infeasible, rest_to_rest_time
 from icrsync_cli.core.model import (
@@ -54,6 +56,13 @@ def _run(rover: Rover, name: str, noise: float = 0.0, seed: int = 0):
     return rover, seq, result
 
 
+@functools.cache
+def _case_run(rover_index: int, name: str):
+    """``_run`` of one of CASES, made once: two tests read the same noise-free run (the
+    records are only read)."""
+    return _run(_rovers()[rover_index], name)
+
+
 CASES = [
     (r, name)
     for r in range(3)
@@ -66,7 +75,7 @@ def test_ss_limits_and_no_rolling_while_steering(rover_index: int, name: str) ->
     """Per wheel: |rate| <= Omega_max, |Δrate| <= A_max T, no clipped command; every
     period in which any wheel's true angle or rate changes has zero drive speed; the
     drive stays within its own speed and acceleration limits."""
-    rover, _, result = _run(_rovers()[rover_index], name)
+    rover, _, result = _case_run(rover_index, name)
     lim, T, drive = rover.steering, rover.controller.T, rover.drive
     previous_rate = np.zeros(rover.n_wheels)
     previous_angle = result.records[0].actual_angle
@@ -101,7 +110,7 @@ def test_ss_steers_each_wheel_in_its_own_optimal_time(rover_index: int, name: st
     """From the first period without drive to the last period of steering, every
     transition takes the per-wheel bound (docs/theory.md §11) rounded up to whole periods,
     plus at most two periods; and ends on target (well within 0.5°)."""
-    rover, seq, result = _run(_rovers()[rover_index], name)
+    rover, seq, result = _case_run(rover_index, name)
     T = rover.controller.T
     recs = result.records
     # A period steers when some wheel's true angle changed during it.
@@ -135,29 +144,34 @@ def test_ss_with_sensor_noise_keeps_the_rules() -> None:
     assert all(a["arrival_s"] is not None for a in result.summary["arrivals"])
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
-    delta=st.floats(-3.0, 3.0),
-    rate=st.floats(-0.16, 0.16),
+    delta=hnp.arrays(float, 16, elements=st.floats(-3.0, 3.0)),
+    rate=hnp.arrays(float, 16, elements=st.floats(-0.16, 0.16)),
 )
-def test_landing_command_is_feasible_and_lands(delta: float, rate: float) -> None:
+def test_landing_command_is_feasible_and_lands(delta: np.ndarray, rate: np.ndarray) -> None:
     """Every command is feasible for the ramped unit; followed period after period
-    from any start it stops on the target (no overshoot beyond a forced brake)."""
+    from any start it stops on the target (no overshoot beyond a forced brake).
+
+    ``landing_command`` is per wheel, so sixteen independent starts are followed at
+    once (400 in all); a wheel that has landed is frozen, as if its own run had stopped
+    there."""
     lim = SteeringLimits(0.16, 0.0302)
     T = 0.2
     from icrsync_cli.core.actuators import ramp_profile
 
-    d, w = np.array([delta]), np.array([rate])
-    overshoot_forced = w[0] * abs(w[0]) / (2 * lim.max_accel) - d[0]
+    d, w = delta.copy(), rate.copy()
+    moving = np.ones(d.shape, dtype=bool)
     for _ in range(400):
         c = landing_command(d, w, lim, T)
-        assert not command_infeasible(c, w, lim, T).any()
-        w, covered = ramp_profile(w, np.clip(c, -lim.max_rate, lim.max_rate), lim.max_accel, T)
-        d = d - covered
-        if abs(d[0]) < 1e-9 and w[0] == 0.0:
+        assert not command_infeasible(c, w, lim, T)[moving].any()
+        w_next, covered = ramp_profile(w, np.clip(c, -lim.max_rate, lim.max_rate), lim.max_accel, T)
+        w = np.where(moving, w_next, w)
+        d = np.where(moving, d - covered, d)
+        moving &= ~((np.abs(d) < 1e-9) & (w == 0.0))
+        if not moving.any():
             break
-    unavoidable = max(0.0, overshoot_forced) if delta >= 0 else max(0.0, -overshoot_forced)
-    assert abs(d[0]) <= 1e-6 + 0.0 * unavoidable
+    assert np.all(np.abs(d) <= 1e-6), (delta, rate, d)
 
 
 def _straight_run(controller: str, speed: float = 0.02):
