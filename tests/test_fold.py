@@ -189,7 +189,10 @@ def _round_trip(rover_name, controller, icrs):
 def test_sideways_round_trip_is_reached_without_a_clipped_command(rover_name, controller, icrs):
     """README: the sideways ICR ``[.inf, 0.0]`` is reached from straight ahead and
     back, within 0.5° (arrival reached, final error), with no clipped command and
-    no infeasible period, on rovers of 4, 6 and 8 wheels."""
+    no infeasible period, on rovers of 4, 6 and 8 wheels. Sideways puts every wheel
+    on its ±90° stop: no wheel may reach it at speed either, which the stop would
+    turn into an acceleration above A_max (``to`` reached it at 2.2 A_max before
+    ``actuators.guard_stops``)."""
     s = _round_trip(rover_name, controller, icrs)
     for arrival in s["arrivals"][1:]:
         assert arrival["arrival_s"] is not None, arrival
@@ -197,6 +200,7 @@ def test_sideways_round_trip_is_reached_without_a_clipped_command(rover_name, co
     assert s["commands_saturated"] == 0
     assert s["plan_infeasible"] == 0
     assert s["limits"]["max_rate_ratio"] <= 1.0 + 1e-9
+    assert s["limits"]["max_accel_ratio"] <= 1.0 + 1e-9
 
 
 # ---------------------------------------------------------------------------
@@ -287,3 +291,4 @@ def test_sideways_round_trip_with_noise_on_an_eight_wheel_rover(controller):
         assert arrival["arrival_s"] is not None, arrival
     assert s["final_error_deg"] <= 0.5
     assert s["commands_saturated"] == 0
+    assert s["limits"]["max_accel_ratio"] <= 1.0 + 1e-9

@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from icrsync_cli.core.actuators import command_infeasible, rest_to_rest_time
+from icrsync_cli.core.actuators import command_infeasible, landing_command, rest_to_rest_time
 from icrsync_cli.core.model import (
     ACKERMANN,
     POINT_TURN,
@@ -33,7 +33,6 @@ from icrsync_cli.core.model import (
 )
 from icrsync_cli.core.registry import make_controller
 from icrsync_cli.core.simulation import simulate
-from icrsync_cli.core.stop_steer import landing_command
 from icrsync_cli.inputs.config import default_rover, load_rover, load_sequence
 
 ROVER = default_rover()

@@ -203,6 +203,125 @@ def tracking_command(
     return _clip(command, -limits.max_rate, limits.max_rate)
 
 
+def landing_command(
+    delta: np.ndarray, profile_rate: np.ndarray, limits: SteeringLimits, T: float
+) -> np.ndarray:
+    """Each wheel's fastest feasible speed command that can still stop on its target.
+
+    The steering unit ramps at ``A_max`` toward its command and then holds (eq. 9's
+    model, :func:`ramp_profile`), so its next ramp speed ``r`` can be anything in
+    ``[ω_n - A_max T, ω_n + A_max T] ∩ [-Ω_max, Ω_max]``. After a period at command
+    ``r`` the slack ``f(r) = Δ - d(ω_n, r) - r |r| / (2 A_max)`` is what remains beyond
+    braking at ``A_max`` from ``r``; ``f`` decreases with ``r``, and the command is the
+    largest ``r`` with ``f(r) >= 0`` (found by bisection), else the strongest brake.
+    That is the time-optimal trapezoid of docs/theory.md §11 in whole periods: full
+    acceleration, cruise at ``Ω_max``, and a brake that lands on the target.
+
+    Parameters
+    ----------
+    delta : (N,) ndarray
+        Remaining angle to the target, rad.
+    profile_rate : (N,) ndarray
+        The units' ramp speeds now, rad/s.
+    limits : SteeringLimits
+    T : float
+        Period, s.
+
+    Returns
+    -------
+    (N,) ndarray
+        Speed commands, rad/s, each feasible for its unit (``command_infeasible``).
+    """
+    A, Om = limits.max_accel, limits.max_rate
+    w = np.asarray(profile_rate, float)
+    d = np.asarray(delta, float)
+    lo = np.maximum(w - A * T, -Om)
+    hi = np.minimum(w + A * T, Om)
+
+    def slack(r: np.ndarray) -> np.ndarray:
+        end, covered = ramp_profile(w, r, A, T)
+        return d - covered - end * np.abs(end) / (2.0 * A)
+
+    f_hi, f_lo = slack(hi), slack(lo)
+    a, b = lo.copy(), hi.copy()
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        ok = slack(mid) >= 0.0
+        a = np.where(ok, mid, a)
+        b = np.where(ok, b, mid)
+    return np.where(f_hi >= 0.0, hi, np.where(f_lo < 0.0, lo, a))
+
+
+#: The speed toward a stop that is always allowed, in units of ``A_max T``: a unit that
+#: meets its stop at this speed stops within the period at half of ``A_max``.
+CREEP = 0.5
+
+
+def guard_stops(
+    command: np.ndarray,
+    angle: np.ndarray,
+    profile_rate: np.ndarray,
+    limits: SteeringLimits,
+    T: float,
+    margin: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """Speed commands that never drive a unit into its mechanical stop at speed.
+
+    A unit moving toward ``min_angle`` or ``max_angle`` gets at most the speed from
+    which its ramp can still come to rest ``margin`` short of that stop
+    (:func:`landing_command` with that distance, at least 0, as the remaining angle);
+    a unit already no faster than ``CREEP A_max T`` may always go on at that speed,
+    from which meeting the stop stays within ``A_max`` (so a wheel whose estimate is
+    uncertain still reaches a target on its stop). A plan that ends on a stop (a
+    sideways ICR puts every wheel on ±90°) and that the wheel runs a little ahead of
+    would otherwise end in the stop at the wheel's speed: an abrupt change of rate
+    that no ramp allows (README, "Steering angles"). Far from both stops, or where
+    that speed is not below the most the unit can reach this period, the command is
+    returned unchanged.
+
+    Parameters
+    ----------
+    command : (N,) ndarray
+        Speed commands, rad/s (NaN stays NaN).
+    angle : (N,) ndarray
+        The units' angles as the controller knows them, rad.
+    profile_rate : (N,) ndarray
+        The units' ramp speeds now, rad/s.
+    limits : SteeringLimits
+    T : float
+        Period, s.
+    margin : float or (N,) ndarray
+        How far the true angle may be from ``angle`` toward a stop, rad (three
+        standard deviations of the estimate; 0 when the sensors are exact).
+
+    Returns
+    -------
+    (N,) ndarray
+        Speed commands, rad/s.
+    """
+    A, Om = limits.max_accel, limits.max_rate
+    w = np.asarray(profile_rate, float)
+    reach = np.abs(w) + A * T
+    # Farther than the margin, a period at the most reachable speed and the brake
+    # from it, no command can reach the stop in time to matter: skip the search.
+    room = margin + reach * T + reach * reach / (2.0 * A)
+    to_max = limits.max_angle - angle
+    to_min = angle - limits.min_angle
+    near_max, near_min = to_max < room, to_min < room
+    if not (near_max.any() or near_min.any()):
+        return command
+    creep = CREEP * A * T
+    up = landing_command(np.maximum(to_max - margin, 0.0), w, limits, T)
+    down = -landing_command(np.maximum(to_min - margin, 0.0), -w, limits, T)
+    # The creep is allowed only from a speed no higher than itself: a unit that meets
+    # its stop within a period loses the speed it started that period with.
+    up = np.where(w <= creep, np.maximum(up, creep), up)
+    down = np.where(w >= -creep, np.minimum(down, -creep), down)
+    up = np.where(near_max & (up < np.minimum(w + A * T, Om)), up, np.inf)
+    down = np.where(near_min & (down > np.maximum(w - A * T, -Om)), down, -np.inf)
+    return np.minimum(np.maximum(command, down), up)
+
+
 def ramp_reachable(
     delta_s: np.ndarray, omega_n: np.ndarray, limits: SteeringLimits, T: float
 ) -> np.ndarray:

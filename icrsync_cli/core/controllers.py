@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import tracking_command
+from .actuators import guard_stops, tracking_command
 from .control_types import ChartSetup, ChartState, Command, Measurement, Target
 from .estimation import DriveObserver
 from .margins import MarginAdapter, check_adaptation
@@ -676,6 +676,10 @@ class SynchronizedController(ChartSetup):
         if not all_active:
             back = catch_up_command(planned - angle_now, self.limits, self.options.braking)
             rate = np.where(self.active, rate, back)
+        obs = self.observer
+        if self.options.saturation != SATURATION_PAPER:
+            # The paper's rule is kept as the paper has it, to show its pitfall (README).
+            rate = guard_stops(rate, angle_now, obs.profile_rate, self.limits, T, obs.margin())
         self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
         if track is not None:

@@ -98,6 +98,13 @@ class DriveObserver:
         self.error_variance = (1.0 - K) ** 2 * self.error_variance + K * K * self.R
         return self.angle
 
+    def margin(self) -> np.ndarray:
+        """How far the true angles may be from the estimate, (N,) rad.
+
+        Three standard deviations of ``P``; 0 where the last measurement was exact.
+        """
+        return 3.0 * np.sqrt(self.P)
+
     def predict(self, command: np.ndarray, untrusted: np.ndarray | None = None) -> None:
         """Advance the model by one period under the speed command, rad/s.
 

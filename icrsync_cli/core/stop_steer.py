@@ -20,11 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import ramp_profile
+from .actuators import landing_command
 from .contact import drive_speeds_from_icr, icr_scale
 from .control_types import Command, Measurement, Target
 from .estimation import DriveObserver
-from .model import Rover, SteeringLimits
+from .model import Rover
 
 #: A ramp slower than this is at rest, rad/s: a ramp to zero ends a rounding error
 #: away from it (``r - A (r / A)``), and that residue then only shrinks.
@@ -34,55 +34,6 @@ DRIVE = "drive"
 STOP = "stop"
 STEER = "steer"
 SETTLE = "settle"
-
-
-def landing_command(
-    delta: np.ndarray, profile_rate: np.ndarray, limits: SteeringLimits, T: float
-) -> np.ndarray:
-    """Each wheel's fastest feasible speed command that can still stop on its target.
-
-    The steering unit ramps at ``A_max`` toward its command and then holds (eq. 9's
-    model, ``actuators.ramp_profile``), so its next ramp speed ``r`` can be anything in
-    ``[ω_n - A_max T, ω_n + A_max T] ∩ [-Ω_max, Ω_max]``. After a period at command
-    ``r`` the slack ``f(r) = Δ - d(ω_n, r) - r |r| / (2 A_max)`` is what remains beyond
-    braking at ``A_max`` from ``r``; ``f`` decreases with ``r``, and the command is the
-    largest ``r`` with ``f(r) >= 0`` (found by bisection), else the strongest brake.
-    That is the time-optimal trapezoid of docs/theory.md §11 in whole periods: full
-    acceleration, cruise at ``Ω_max``, and a brake that lands on the target.
-
-    Parameters
-    ----------
-    delta : (N,) ndarray
-        Remaining angle to the target, rad.
-    profile_rate : (N,) ndarray
-        The units' ramp speeds now, rad/s.
-    limits : SteeringLimits
-    T : float
-        Period, s.
-
-    Returns
-    -------
-    (N,) ndarray
-        Speed commands, rad/s, each feasible for its unit (``command_infeasible``).
-    """
-    A, Om = limits.max_accel, limits.max_rate
-    w = np.asarray(profile_rate, float)
-    d = np.asarray(delta, float)
-    lo = np.maximum(w - A * T, -Om)
-    hi = np.minimum(w + A * T, Om)
-
-    def slack(r: np.ndarray) -> np.ndarray:
-        end, covered = ramp_profile(w, r, A, T)
-        return d - covered - end * np.abs(end) / (2.0 * A)
-
-    f_hi, f_lo = slack(hi), slack(lo)
-    a, b = lo.copy(), hi.copy()
-    for _ in range(60):
-        mid = 0.5 * (a + b)
-        ok = slack(mid) >= 0.0
-        a = np.where(ok, mid, a)
-        b = np.where(ok, b, mid)
-    return np.where(f_hi >= 0.0, hi, np.where(f_lo < 0.0, lo, a))
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from . import kinematics as kin
-from .actuators import ramp_command, tracking_command
+from .actuators import guard_stops, ramp_command, tracking_command
 from .control_types import ChartSetup, ChartState, Command, Measurement, Target
 from .controllers import (
     approach_limited,
@@ -255,6 +255,8 @@ class TimeOptimalController(ChartSetup):
             # A deactivated wheel keeps following the plan, so that one which recovers
             # can agree with the estimate again (a blocked one cannot).
             rate = np.where(self.active, rate, catch_up_command(planned - angle_now, self.limits))
+        obs = self.observer
+        rate = guard_stops(rate, angle_now, obs.profile_rate, self.limits, self.T, obs.margin())
         self.observer.predict(rate, None if all_active else ~self.active)
         self.state = plan
         # Every period spent on a plan that breaks a limit is flagged (docs/theory.md §4:

@@ -334,10 +334,12 @@ def path_problem(
 
     A path is refused when, at any sample,
 
-    * a wheel angle leaves ``[min_angle, max_angle]``;
+    * a wheel angle leaves ``[min_angle, max_angle]`` (by more than
+      ``kinematics.ON_STOP`` when followed from ``reference``);
     * some ``W_i`` changes sign: the ICR crosses wheel i's frontier, and the wheel
       would pass its ±90° stop (in point-turn mode this keeps the ICR inside the
-      strip between the wheel rows);
+      strip between the wheel rows). Within ``ON_STOP`` of its stop a wheel is on it
+      and has no sign, as in ``kinematics.straight_path_problem``;
     * the ICR comes within ``wheel_margin`` of a wheel, where that wheel's angle
       turns arbitrarily fast (undefined on the wheel itself);
     * (unisphere) ``phi`` comes within ``pole_margin`` of the chart's poles.
@@ -369,15 +371,19 @@ def path_problem(
     if np.any(near):
         i = int(np.flatnonzero(np.any(near, axis=0))[0])
         return f"the ICR passes within {wheel_margin:g} m of wheel {i}"
-    # A wheel whose W takes both signs (|W| < 1e-12 counts as neither) crosses.
-    crossing = np.any(W >= 1e-12, axis=0) & np.any(W <= -1e-12, axis=0)
+    # A wheel whose W takes both signs crosses its frontier. Within ON_STOP of its ±90°
+    # stop a wheel is on it and counts as neither sign, as in the load-time check
+    # (kinematics.straight_path_problem): a target a hair past a frontier is reached
+    # on the stop, within ON_STOP, by every controller alike.
+    off_stop = np.abs(W) > np.maximum(kin.ON_STOP * np.abs(U), 1e-12)
+    crossing = np.any(off_stop & (W > 0), axis=0) & np.any(off_stop & (W < 0), axis=0)
     if np.any(crossing):
         return f"the path crosses the frontier of wheel {int(np.flatnonzero(crossing)[0])}"
     if reference is None:
         bad = ~kin.axis_in_range(s, limits)
     else:
         s = kin.continuous_angles(U, W, reference)
-        bad = (s < limits.min_angle - 1e-9) | (s > limits.max_angle + 1e-9)
+        bad = (s < limits.min_angle - kin.ON_STOP) | (s > limits.max_angle + kin.ON_STOP)
     if np.any(bad):
         return f"the path takes wheel {int(np.flatnonzero(np.any(bad, axis=0))[0])} out of range"
     return None
