@@ -670,17 +670,23 @@ def _remove_stale(out_dir: Path, inputs: list[Path]) -> None:
     and is not an input of this command. Anything else in the folder is the user's.
     """
     from .files import same_file
+    from .logs.logio import decode_json
 
     summary = out_dir / "summary.json"
     try:
-        files = json.loads(summary.read_text(encoding="utf-8")).get("files", [])
+        with open(summary, "rb") as f:
+            # Read with the log reader's bounds on size and depth: it is untrusted.
+            files = decode_json(f.read(SUMMARY_BYTES + 1), SUMMARY_BYTES).get("files", [])
     except (OSError, ValueError, AttributeError):
         return
     root = out_dir.resolve()
     for rel in files if isinstance(files, list) else []:
-        if not isinstance(rel, str) or not _compare_name(rel):
+        if not isinstance(rel, str) or "\0" in rel or not _compare_name(rel):
             continue
         path = out_dir / rel
+        # Never through a link: neither the file nor its per-sequence folder may be one.
+        if path.parent != out_dir and path.parent.is_symlink():
+            continue
         if any(same_file(path, src) for src in inputs):
             continue
         if root in path.resolve().parents and path.is_file() and not path.is_symlink():
@@ -688,6 +694,10 @@ def _remove_stale(out_dir: Path, inputs: list[Path]) -> None:
             if path.parent != out_dir and not any(path.parent.iterdir()):
                 path.parent.rmdir()  # a per-sequence figure folder it emptied
     summary.unlink()
+
+
+#: The largest ``compare`` summary.json that its stale-file removal reads, bytes.
+SUMMARY_BYTES = 16 * 2**20
 
 
 def _compare_name(rel: str) -> bool:
@@ -1098,7 +1108,7 @@ def sweep(
     _check_outputs([("--out", out)], inputs=inputs)
     if logs_dir is not None:
         with _user_errors(ctx):
-            check_log_dir(logs_dir, seq.name, runs, controllers, inputs)
+            check_log_dir(logs_dir, seq.name, runs, controllers, inputs, [out])
         _check_budget(sequence, RunRequest(seq, rover, "sm", 0, {}, logs_dir), max_log_bytes)
     workers = workers or os.cpu_count() or 1
     try:

@@ -49,7 +49,7 @@ from . import stopping as signals
 from .core.model import Plant, Rover, Sequence
 from .core.registry import CONTROLLERS
 from .experiment import NonFiniteError, RunRequest, execute
-from .files import AtomicFile, OutputError, check_target
+from .files import AtomicFile, OutputError, check_target, same_file
 from .inputs.config import ConfigError, rover_from_dict
 from .logs.recording import rover_to_dict
 from .report.reporting import arrival_ratios, unreached
@@ -503,14 +503,17 @@ def check_log_dir(
     runs: int,
     controllers: Iterable[str],
     inputs: Iterable[Any] = (),
+    outputs: Iterable[Any] = (),
 ) -> None:
     """Refuse a ``--logs`` directory that is a file, or whose logs could not be written.
 
     Checking every task's log path would cost as much as planning a million runs, so
     the folder is read once instead: an input is hit, or a log refused when written
-    (a link, FIFO, device or directory under a log's name, ``files.check_target``),
-    only by an entry of the folder with the name of one of this sweep's logs (run
-    index below ``runs``, one of ``controllers``; :func:`log_name_pattern`).
+    (a link, FIFO, device or directory under a log's name, ``files.check_target``, or
+    a hard link to an input), only by an entry of the folder with the name of one of
+    this sweep's logs (run index below ``runs``, one of ``controllers``;
+    :func:`log_name_pattern`). An output of the command (``outputs``, its ``--out``)
+    may not have a log's name in the folder either: the log would replace it.
 
     Raises
     ------
@@ -522,22 +525,32 @@ def check_log_dir(
     if folder.exists() and not folder.is_dir():
         raise OutputError(folder, "--logs is not a directory")
     pattern = log_name_pattern(sequence_name)
+    wanted = set(controllers)
+
+    def is_log(name: str) -> bool:
+        match = pattern.fullmatch(name)
+        if not (match and match[2] in wanted and int(match[1]) < runs):
+            return False
+        return name == log_name(sequence_name, int(match[1]), runs, match[2])
+
+    here = Path(os.path.realpath(folder))
+    inputs = [src for src in inputs if src is not None]
     for src in inputs:
-        if src is None:
-            continue
         real = Path(os.path.realpath(src))
-        if real.parent == Path(os.path.realpath(folder)) and pattern.fullmatch(real.name):
+        if real.parent == here and pattern.fullmatch(real.name):
             raise OutputError(real, "an input of this sweep would be overwritten by a --logs log")
+    for out in outputs:
+        real = Path(os.path.realpath(out))
+        if real.parent == here and is_log(real.name):
+            raise OutputError(out, "is also the name of one of the --logs logs")
     if not folder.is_dir():
         return
-    wanted = set(controllers)
     with os.scandir(folder) as entries:
         for entry in entries:
-            match = pattern.fullmatch(entry.name)
-            if not (match and match[2] in wanted and int(match[1]) < runs):
-                continue
-            if entry.name == log_name(sequence_name, int(match[1]), runs, match[2]):
+            if is_log(entry.name):
                 check_target(Path(entry.path))
+                if any(same_file(entry.path, src) for src in inputs):
+                    raise OutputError(Path(entry.path), "a hard link to an input of this sweep")
 
 
 # ---------------------------------------------------------------------------------------

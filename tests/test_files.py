@@ -134,6 +134,34 @@ def test_a_link_is_refused_never_written_through_nor_replaced(
     assert not list(tmp_path.glob(".*.part"))
 
 
+def test_sweep_out_may_not_be_one_of_its_own_logs(tmp_path, short):
+    """``--out L/short_run000_sm.mcap --logs L``: the log replaced the rows (or the
+    rows the log), exit 0. Refused before any run, the file left as it was."""
+    logs = tmp_path / "L"
+    logs.mkdir()
+    out = logs / "short_run000_sm.mcap"
+    out.write_bytes(VICTIM)
+    args = ["sweep", short, "--runs", 1, "--workers", 1, "--out", out, "--logs", logs]
+    _one_line_error(_invoke(args), out, "--logs logs")
+    assert out.read_bytes() == VICTIM and sorted(logs.iterdir()) == [out]
+
+
+def test_sweep_refuses_a_log_name_that_is_a_hard_link_to_an_input(tmp_path, root):
+    """``run --out`` refuses a hard link to an input; ``sweep --logs`` did not."""
+    rover = tmp_path / "rover.yaml"
+    rover.write_bytes((root / "configs" / "exomars.yaml").read_bytes())
+    seq = tmp_path / "short.yaml"
+    seq.write_text(SHORT.replace("mode:", "rover: rover.yaml\nmode:"))
+    logs = tmp_path / "L"
+    logs.mkdir()
+    os.link(rover, logs / "short_run000_sm.mcap")
+    before = rover.read_bytes()
+    rows = tmp_path / "rows.csv"
+    args = ["sweep", seq, "--runs", 1, "--workers", 1, "--out", rows, "--logs", logs]
+    _one_line_error(_invoke(args), "hard link to an input")
+    assert rover.read_bytes() == before and not rows.exists()
+
+
 @pytest.mark.parametrize("kind", ["link", "fifo", "directory"])
 def test_sweep_refuses_a_log_name_it_could_not_write_before_any_run(tmp_path, short, kind):
     """A ``--logs`` entry under the name of one of this sweep's logs that is not a
@@ -250,6 +278,36 @@ def test_compare_removes_only_its_own_names_from_a_summary_it_did_not_write(tmp_
     assert {p: p.read_bytes() for p in before} == before
     assert (out / "linked.mcap").is_symlink()
     assert not (out / "stale_sm.mcap").exists() and not (out / "compare_rmse.png").exists()
+
+
+@pytest.mark.parametrize(
+    "summary",
+    ["[" * 100_000, json.dumps({"files": ["a\u0000b.mcap"]}), "{" + " " * (17 * 2**20) + "}"],
+    ids=["nested", "nul-byte", "huge"],
+)
+def test_compare_ignores_a_hostile_summary_it_did_not_write(tmp_path, short, summary):
+    """An edited summary.json (nested 100,000 deep, a name with a NUL, 17 MiB) gave a
+    RecursionError or ValueError traceback before any run; it is ignored now."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").write_text(summary)
+    result = _invoke(["compare", "sm", "--sequence", short, "--out-dir", out, "--no-figures"])
+    assert result.exit_code == 0, result.output
+    assert (out / "short_sm.mcap").is_file()
+
+
+def test_compare_never_removes_through_a_linked_figure_folder(tmp_path, short):
+    """A listed ``sub/icr_path.png`` whose folder ``sub`` is a link into the folder: the
+    file behind the link was deleted, then compare failed on the link's rmdir."""
+    out = tmp_path / "out"
+    (out / "real").mkdir(parents=True)
+    (out / "sub").symlink_to("real")
+    victim = out / "real" / "icr_path.png"
+    victim.write_bytes(VICTIM)
+    (out / "summary.json").write_text(json.dumps({"files": ["sub/icr_path.png"]}))
+    result = _invoke(["compare", "sm", "--sequence", short, "--out-dir", out, "--no-figures"])
+    assert result.exit_code == 0, result.output
+    assert victim.read_bytes() == VICTIM and (out / "sub").is_symlink()
 
 
 def test_rerun_log_out_log_is_refused(a_log):
