@@ -99,12 +99,13 @@ def test_the_properties_are_not_vacuous():
 
 @settings(max_examples=200, deadline=None)
 @given(
-    angle=hnp.arrays(float, WHEELS, elements=st.floats(-1.2, 1.2)),
+    angle=hnp.arrays(float, WHEELS, elements=st.floats(-1.0, 1.0)),
     rate=rates,
     command=hnp.arrays(float, WHEELS, elements=st.floats(-0.5, 0.5)),
 )
 def test_far_from_the_stops_the_command_is_unchanged(angle, rate, command):
-    """0.37 rad from a stop no reachable speed needs braking: the very same values."""
+    """0.57 rad from a stop, beyond the 0.46 rad a unit at Omega_max needs to brake,
+    nothing changes: the very same values (at 0.45 rad a fast unit is braked)."""
     out = guard_stops(command, angle, rate, LIMITS, T, 3e-3)
     assert np.array_equal(out, command)
 
