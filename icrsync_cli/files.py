@@ -182,9 +182,10 @@ def check_outputs(
     Raises
     ------
     OutputError
-        For the first output that resolves to an input or to another output, that is
-        a directory, device, FIFO, socket or symbolic link, whose parent is not a
-        writable directory or whose name is too long.
+        For the first output that resolves to an input or to another output, that
+        would be a folder of another output or inside one, that is a directory,
+        device, FIFO, socket or symbolic link, whose parent is not a writable directory
+        or whose name is too long.
     """
     ins = [Path(p) for p in inputs if p is not None]
     seen: list[tuple[str, Path]] = []
@@ -195,10 +196,20 @@ def check_outputs(
                 raise OutputError(
                     path, f"{what} is an input of this command; refusing to overwrite it"
                 )
+        real = Path(os.path.realpath(path))
         for other_what, other in seen:
             if same_file(path, other):
                 raise OutputError(
                     path, f"{what} is also {other_what}; give each output its own file"
+                )
+            # One output inside another's name (compare's figure folder named by a
+            # sequence such as "summary.json"): the second to be written would fail.
+            other_real = Path(os.path.realpath(other))
+            if other_real in real.parents or real in other_real.parents:
+                raise OutputError(
+                    path,
+                    f"{what} and {other_what} {other} need the same name as a file "
+                    "and as a folder; rename the sequence or choose another folder",
                 )
         # After the comparisons: a link to an input is named as the input it is.
         check_target(path)

@@ -280,6 +280,19 @@ def test_compare_removes_only_its_own_names_from_a_summary_it_did_not_write(tmp_
     assert not (out / "stale_sm.mcap").exists() and not (out / "compare_rmse.png").exists()
 
 
+@pytest.mark.parametrize("name", ["summary.json", "compare_rmse.png", "short_sm.mcap"])
+def test_compare_refuses_a_sequence_named_like_another_output(tmp_path, short, name):
+    """A sequence's figures go to ``DIR/<name>/``: named ``summary.json``, a comparison
+    figure or another sequence's log, that folder is another output's file. It gave
+    a traceback (or every run, then an error and stray figures); now one line first."""
+    other = tmp_path / "other.yaml"
+    other.write_text(SHORT.replace("name: short", f"name: {name}"))
+    out = tmp_path / "out"
+    args = ["compare", "sm", "--sequence", short, "--sequence", other, "--out-dir", out]
+    _one_line_error(_invoke(args), name, "as a file and as a folder")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(
     "summary",
     ["[" * 100_000, json.dumps({"files": ["a\u0000b.mcap"]}), "{" + " " * (17 * 2**20) + "}"],

@@ -217,6 +217,10 @@ PLOT_BAD_METADATA = {
     "options nested 100,000 deep": ("controller_options", None, "[" * 100_000 + "]" * 100_000),
     "sequence not JSON": ("sequence", None, "{duration: 1"),
     "wheel names with a NaN token": ("wheels", None, "[NaN]"),
+    # Finite, so past the decoder, but beyond the rover loader's 100 m: the figures'
+    # extents overflowed to inf in matplotlib (a traceback).
+    "a wheel x of 1e308": ("rover", ["wheels", 0, "x"], "1e308"),
+    "a wheel y of -1e300": ("rover", ["wheels", 3, "y"], "-1e300"),
 }
 
 
@@ -231,6 +235,17 @@ def test_plot_decodes_the_metadata_as_rerun_does(tmp_path, meta, case):
     log = _log_with_message(tmp_path, {**meta, key: text}, "/steering/actual", good)
     result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
     _one_line(result, str(log), f"metadata.{key}")
+
+
+@pytest.mark.parametrize("xy", [(1e308, -1e308), (2e6, 0.0)], ids=["1e308", "2e6"])
+def test_plot_refuses_a_target_icr_beyond_the_sequence_bound(tmp_path, meta, xy):
+    """An ``/events`` ICR that is finite but beyond the loader's ±1e6 m: the field
+    figure's size overflowed (a matplotlib traceback); one line naming the topic."""
+    x, y = xy
+    event = {"t": 1.5, "x": x, "y": y, "n": [x, y, 1.0], "speed": 0.0, "mode": "point_turn"}
+    log = _log_with_message(tmp_path, meta, "/events", json.dumps(event).encode())
+    result = CliRunner().invoke(main, ["plot", str(log), "--out-dir", str(tmp_path / "f")])
+    _one_line(result, str(log), "/events", "beyond")
 
 
 @pytest.mark.parametrize("topic", ["/sync", "/icr/plan", "/events", "/contact/forces"])

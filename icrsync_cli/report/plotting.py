@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from icrsync_cli.files import AtomicFile, OutputError
+from icrsync_cli.inputs.config import MAX_COORD, MAX_ICR_COORD
 
 __all__ = ["FIGURES", "COMPARISON_FIGURES", "PlotError", "plot_comparison", "plot_logs"]
 
@@ -258,6 +259,9 @@ def _wheels_of(meta: Mapping[str, str], rover: Any, width: int, path: Path):
         )
         if np.all(np.isfinite(pos)):
             positions = pos
+    if positions is not None and np.any(np.abs(positions) > MAX_COORD):
+        # The rover loader's bound: beyond it the figures' extents overflow.
+        raise PlotError(f"{path}: metadata.rover: a wheel position is beyond ±{MAX_COORD:g} m")
     return list(names), positions
 
 
@@ -337,14 +341,24 @@ class _Run:
             self.t_events = _times(events)
             self.targets = _msg_xy(events)
             modes = [str(m.get("mode") or "") for m in events]
+            source = "/events"
         else:
             self.t_events = _times(seq_events)
             self.targets = np.array([_seq_icr(e) for e in seq_events]).reshape(-1, 2)
             modes = [""] * len(seq_events)
+            source = "metadata.sequence"
         if not self.targets.size:
             target_msgs = topics.get("/icr/target") or []
             self.targets = _msg_xy(target_msgs)
             modes = [""] * len(self.targets)
+            source = "/icr/target"
+        finite = self.targets[np.isfinite(self.targets)]
+        if np.any(np.abs(finite) > MAX_ICR_COORD):
+            # The sequence loader's bound (an ICR farther is at infinity there).
+            raise PlotError(
+                f"{self.path}: {source}: a target ICR is beyond ±{MAX_ICR_COORD:g} m "
+                "(the sequence loader's bound)"
+            )
         self.t_events = self.t_events[np.isfinite(self.t_events)]
         seq_mode = str(self.sequence.get("mode") or "")
         self.mode = seq_mode or next((m for m in modes if m), "")
