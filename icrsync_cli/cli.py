@@ -389,6 +389,7 @@ def run(
         except NonFiniteError as err:
             where = f"{out} was left as it was" if replaces else f"the log up to then is in {out}"
             _fail(f"{sequence}: {err}; {where}")
+    _interrupted_before_a_period(stop, result, out, replaces)
     click.echo(run_table(result.summary))
     click.echo(f"log: {out}")
     if summary_path is not None:
@@ -397,6 +398,15 @@ def run(
         click.echo(f"summary: {summary_path}")
     if stop():
         click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)
+        sys.exit(stop.exit_code)
+
+
+def _interrupted_before_a_period(stop, result, out: Path, replaces: bool) -> None:
+    """Exit 130/143 with one line when a signal came before the first period: no log
+    was written (``experiment.execute``), so there is no table or log to show."""
+    if stop() and result.periods == 0:
+        kept = f"; {out} was left as it was" if replaces else ""
+        click.echo(f"icrsync: interrupted before the first period; nothing written{kept}", err=True)
         sys.exit(stop.exit_code)
 
 
@@ -982,6 +992,7 @@ def rerun(ctx, log, out, max_log_bytes):
         result = execute(
             request, should_stop=stop, on_period=bar.reach, max_log_bytes=max_log_bytes
         )
+    _interrupted_before_a_period(stop, result, out, out.exists())
     if stop():
         # As `run` does: a signal is always one line, naming what the log holds.
         click.echo(f"icrsync: interrupted; {out} holds {result.periods} periods", err=True)

@@ -122,7 +122,8 @@ def execute(
 
     The log goes to an exclusive temporary file beside ``out`` while running and is
     renamed when finished, also when the run is stopped early (``should_stop``): a
-    finished log of every completed period is left under ``out``. A run that fails
+    finished log of every completed period is left under ``out``, unless no period
+    completed, when nothing is written and an existing ``out`` is kept. A run that fails
     leaves its partial log only where no file was; an existing one is kept.
 
     Parameters
@@ -173,6 +174,8 @@ def execute(
         meta = run_metadata(rover, sequence, request.controller, request.seed, request.options)
         with Ros2BagWriter(request.out, rover, meta) as bag:
             result = run(bag)
+            if _stopped_before_a_period(result, should_stop):
+                bag.discard()
     else:
         from .logs.logio import LogWriter  # the core path without a log needs no mcap
 
@@ -182,10 +185,18 @@ def execute(
             channels = FoxgloveChannels(rover, scene_hz=request.scene_hz)
             channels.register(log)
             result = run(MessageRecorder(log.write, sequence, rover.wheel_names, extra=[channels]))
+            if _stopped_before_a_period(result, should_stop):
+                log.abort(keep_partial=False)
     result.summary["seed"] = request.seed
     result.summary["controller_options"] = dict(request.options)
     result.summary["interrupted"] = result.periods < total
     return result
+
+
+def _stopped_before_a_period(result: RunResult, should_stop) -> bool:
+    """A run stopped before its first period: its log would hold nothing, and would
+    replace an existing one, so it is not written (README, "Files, signals and bounds")."""
+    return result.periods == 0 and should_stop is not None and bool(should_stop())
 
 
 def summary_json(summary: dict) -> str:

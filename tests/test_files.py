@@ -612,3 +612,57 @@ def test_check_outputs_directly(tmp_path):
     with pytest.raises(OutputError, match="also --a"):
         check_outputs([("--a", tmp_path / "x"), ("--b", tmp_path / "." / "x")])
     check_outputs([("--out", tmp_path / "new" / "deeper" / "x")])  # created later
+
+
+@pytest.mark.parametrize("log_format", ["mcap", "ros2"])
+@pytest.mark.parametrize("existing", [True, False], ids=["existing", "none"])
+def test_a_run_stopped_before_its_first_period_writes_nothing(
+    tmp_path, short, log_format, existing
+):
+    """A signal before the first period left a 0-period log, replacing a complete one
+    (3 of 12 tries of SIGTERM at 0.5-0.6 s). Nothing is written now: the old log stays
+    byte for byte, and where there was none there is none, nor a temporary file."""
+    from icrsync_cli.experiment import RunRequest, execute
+    from icrsync_cli.inputs.config import load_sequence
+
+    seq, rover, _ = load_sequence(short)
+    out = tmp_path / ("o.mcap" if log_format == "mcap" else "bag")
+    if existing and log_format == "mcap":
+        out.write_bytes(VICTIM)
+    elif existing:
+        pytest.skip("an existing bag is checked by the CLI before execute")
+    request = RunRequest(seq, rover, "sm", 0, {}, out, log_format=log_format)
+    result = execute(request, should_stop=lambda: True)
+    assert result.periods == 0
+    if existing:
+        assert out.read_bytes() == VICTIM
+    else:
+        assert not out.exists()
+    left = sorted(p.name for p in tmp_path.iterdir() if p != short)
+    assert left == (["o.mcap"] if existing else [])
+
+
+def test_run_interrupted_before_its_first_period_says_nothing_was_written(
+    tmp_path, short, monkeypatch
+):
+    """The CLI side: one line, exit 143, no table and no summary; the old log stays."""
+    import contextlib
+
+    from icrsync_cli import cli
+
+    class Stopped:
+        exit_code = 143
+
+        def __call__(self) -> bool:
+            return True
+
+    monkeypatch.setattr(cli, "_graceful_stop", lambda: contextlib.nullcontext(Stopped()))
+    out, summary = tmp_path / "o.mcap", tmp_path / "o.json"
+    out.write_bytes(VICTIM)
+    result = _invoke(["run", short, "--out", out, "--summary", summary])
+    assert result.exit_code == 143, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert lines == [
+        f"icrsync: interrupted before the first period; nothing written; {out} was left as it was"
+    ]
+    assert out.read_bytes() == VICTIM and not summary.exists()

@@ -261,6 +261,14 @@ class Ros2BagWriter:
 
     # ------------------------------------------------------------------ finishing
 
+    def discard(self) -> None:
+        """Close the bag and delete it; ``path`` is left as it was. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.close()
+        shutil.rmtree(self.part, ignore_errors=True)
+
     def close(self) -> None:
         """Finish the bag (``metadata.yaml``) and move it to ``path``. Idempotent."""
         if self._closed:
