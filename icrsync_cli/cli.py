@@ -401,6 +401,20 @@ def run(
         sys.exit(stop.exit_code)
 
 
+def _implicit_folder(folder: Path) -> Path:
+    """A folder icrsync names itself (not given by the user): never a symbolic link.
+
+    Writing through it would put files wherever the link points; a link given
+    explicitly (``--out-dir``) is the user's choice.
+    """
+    if folder.is_symlink():
+        _fail(
+            f"{folder}: is a symbolic link, and icrsync chose this folder's name itself; "
+            "refusing to write through it (give --out-dir, or remove the link)"
+        )
+    return folder
+
+
 def _interrupted_before_a_period(stop, result, out: Path, replaces: bool) -> None:
     """Exit 130/143 with one line when a signal came before the first period: no log
     was written (``experiment.execute``), so there is no table or log to show."""
@@ -739,7 +753,9 @@ def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool
     if figures:
         outputs += [("a figure", out_dir / f"{stem}.png") for stem in COMPARISON_FIGURES]
         names = dict.fromkeys(seq.name for _, seq, *_ in jobs) if logs else {}
-        outputs += [("a figure", out_dir / n / f"{f}.png") for n in names for f in FIGURES]
+        outputs += [
+            ("a figure", _implicit_folder(out_dir / n) / f"{f}.png") for n in names for f in FIGURES
+        ]
     return outputs
 
 
@@ -814,7 +830,8 @@ def plot(ctx, logs, out_dir, fmt):
     from .logs.logio import LogError
     from .report.plotting import FIGURES, PlotError, plot_logs
 
-    out_dir = out_dir or logs[0].with_name(logs[0].stem + "_figures")
+    if out_dir is None:
+        out_dir = _implicit_folder(logs[0].with_name(logs[0].stem + "_figures"))
     _check_outputs([("a figure", out_dir / f"{stem}.{fmt}") for stem in FIGURES], inputs=logs)
     with _log_warnings():
         try:

@@ -666,3 +666,25 @@ def test_run_interrupted_before_its_first_period_says_nothing_was_written(
         f"icrsync: interrupted before the first period; nothing written; {out} was left as it was"
     ]
     assert out.read_bytes() == VICTIM and not summary.exists()
+
+
+def test_a_figure_folder_icrsync_names_itself_is_never_a_link(tmp_path, a_log, short):
+    """``plot LOG`` writes to ``LOG_figures/`` and ``compare`` to ``DIR/<sequence>/``;
+    a link there wrote the figures wherever it pointed, replacing files. Refused in
+    one line; an explicit ``--out-dir`` that is a link is the user's choice."""
+    victim_dir = tmp_path / "elsewhere"
+    victim_dir.mkdir()
+    victim = victim_dir / "icr_path.png"
+    victim.write_bytes(VICTIM)
+    log = tmp_path / "run.mcap"
+    log.write_bytes(a_log.read_bytes())
+    (tmp_path / "run_figures").symlink_to(victim_dir)
+    _one_line_error(_invoke(["plot", log]), "run_figures", "symbolic link")
+    out = tmp_path / "cmp"
+    out.mkdir()
+    (out / "short").symlink_to(victim_dir)
+    _one_line_error(
+        _invoke(["compare", "sm", "--sequence", short, "--out-dir", out]), "symbolic link"
+    )
+    assert victim.read_bytes() == VICTIM and sorted(victim_dir.iterdir()) == [victim]
+    assert _invoke(["plot", log, "--out-dir", tmp_path / "run_figures"]).exit_code == 0
