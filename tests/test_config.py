@@ -974,3 +974,23 @@ def test_fuzz_sequence_icrs(mode: str, icrs: list[tuple[float, float]]) -> None:
         assert e.key.startswith("events[")
     else:
         assert len(s.events) == len(icrs)
+
+
+@pytest.mark.parametrize(
+    ("rate_hz", "kv", "ka"),
+    [(0.5, 1.0, 4.0), (1.99, 1.0, 4.0), (5.0, 10.5, 1.0), (5.0, 0.5, 10.0)],
+)
+def test_an_unstable_nested_loop_is_refused(rate_hz, kv, ka):
+    """rate_hz 0.5 with the default gains put a pole at -13.9 (``icrsync poles``) and
+    the run ended 12° off, exit 0. A loop that ``closed_loop_poles`` calls unstable
+    is one line naming the controller block; just inside the bound it is accepted."""
+    d = base_rover()
+    d["controller"] = {"rate_hz": rate_hz, "kv": kv, "ka": ka}
+    with pytest.raises(ConfigError, match=r"controller: .*nested P loop unstable"):
+        rover_from_dict(d, "r.yaml")
+    d["controller"] = {
+        "rate_hz": 2.01 if rate_hz < 2 else rate_hz,
+        "kv": min(kv, 9.9),
+        "ka": min(ka, 9.9),
+    }
+    assert rover_from_dict(d, "r.yaml").controller.rate_hz == d["controller"]["rate_hz"]

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from icrsync_cli.core.controllers import closed_loop_poles
 from icrsync_cli.core.model import (
     ACKERMANN,
     FAULT_DROPOUT,
@@ -824,7 +825,18 @@ def _controller(value: Any, src: str) -> ControllerGains:
         "ka": lambda v, k: _number(v, src, k, **gain),
         "repulsion": lambda v, k: _number(v, src, k, lo=0.0, hi=MAX_GAIN, unit="1/m"),
     }
-    return _build_block(ControllerGains, value, src, "controller", validators)
+    gains = _build_block(ControllerGains, value, src, "controller", validators)
+    # sm's nested P loop (eq. 8) must be stable at the rate it runs: with the default
+    # gains, 0.5 Hz put a pole at -13.9 and the run ended 12 degrees off, exit 0.
+    if not closed_loop_poles(gains.kv, gains.ka, 1.0 / gains.rate_hz)["stable"]:
+        raise ConfigError(
+            src,
+            "controller",
+            f"kv = {_fmt_num(gains.kv)} and ka = {_fmt_num(gains.ka)} 1/s at rate_hz = "
+            f"{_fmt_num(gains.rate_hz)} Hz make the nested P loop unstable (docs/theory.md "
+            "§5: each gain must stay below 2 rate_hz; see icrsync poles)",
+        )
+    return gains
 
 
 def _sensors(value: Any, src: str) -> SensorNoise:
