@@ -132,7 +132,9 @@ SILENT_CASES = {
     ),
     "zero-periods-rate": (
         "name: a\nmode: point_turn\nrover: r.yaml\n" + EVENTS.replace("LAST", "3"),
-        "0.01",
+        # Gains a loop at 0.01 Hz can be stable with (below 2 rate_hz; config refuses
+        # an unstable loop first).
+        "0.01, kv: 0.01, ka: 0.01",
         "s.yaml",
         "duration",
         r"rate_hz 0\.01 Hz .* rounds to none",
