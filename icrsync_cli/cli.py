@@ -560,6 +560,7 @@ def compare(
         for r in range(repeats)
     ]
     bags = log_format == "ros2"
+    _check_figure_folders(out_dir, loaded, figures=not no_figures and not bags)
     _check_outputs(
         _compare_outputs(jobs, out_dir, repeats, seed, figures=not no_figures, logs=not bags),
         inputs=[p for path, _, _, rpath in loaded for p in (path, rpath)],
@@ -740,6 +741,14 @@ def _compare_name(rel: str) -> bool:
     return len(parts) == 2 and parts[1] in {f"{f}.png" for f in FIGURES}
 
 
+def _check_figure_folders(out_dir: Path, loaded, figures: bool) -> None:
+    """The per-sequence figure folders ``DIR/<sequence>`` are named by icrsync:
+    refuse one that is a link (:func:`_implicit_folder`)."""
+    if figures:
+        for name in dict.fromkeys(seq.name for _, seq, _, _ in loaded):
+            _implicit_folder(out_dir / name)
+
+
 def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool, logs=True):
     """Every file ``compare`` writes: the logs (MCAP ones), summary.json and the figures."""
     from .report.plotting import COMPARISON_FIGURES, FIGURES
@@ -753,9 +762,7 @@ def _compare_outputs(jobs, out_dir: Path, repeats: int, seed: int, figures: bool
     if figures:
         outputs += [("a figure", out_dir / f"{stem}.png") for stem in COMPARISON_FIGURES]
         names = dict.fromkeys(seq.name for _, seq, *_ in jobs) if logs else {}
-        outputs += [
-            ("a figure", _implicit_folder(out_dir / n) / f"{f}.png") for n in names for f in FIGURES
-        ]
+        outputs += [("a figure", out_dir / n / f"{f}.png") for n in names for f in FIGURES]
     return outputs
 
 

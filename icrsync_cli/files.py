@@ -206,10 +206,11 @@ def check_outputs(
             # sequence such as "summary.json"): the second to be written would fail.
             other_real = Path(os.path.realpath(other))
             if other_real in real.parents or real in other_real.parents:
+                inner, outer = (path, other) if other_real in real.parents else (other, path)
                 raise OutputError(
                     path,
-                    f"{what} and {other_what} {other} need the same name as a file "
-                    "and as a folder; rename the sequence or choose another folder",
+                    f"{what} and {other_what} need {outer} as a file and as a folder "
+                    f"(for {inner}); rename the sequence or choose another folder",
                 )
         # After the comparisons: a link to an input is named as the input it is.
         check_target(path)

@@ -518,8 +518,8 @@ def check_log_dir(
     Raises
     ------
     OutputError
-        When ``logs`` exists and is not a directory, or an input or an entry that is
-        not a regular file has a log's name in it.
+        When ``logs`` exists and is not a directory, or an input, an output, an entry
+        that is not a regular file or a hard link to an input has a log's name in it.
     """
     folder = Path(logs)
     if folder.exists() and not folder.is_dir():

@@ -614,8 +614,12 @@ def test_check_outputs_directly(tmp_path):
     check_outputs([("--out", tmp_path / "new" / "deeper" / "x")])  # created later
 
 
-@pytest.mark.parametrize("log_format", ["mcap", "ros2"])
-@pytest.mark.parametrize("existing", [True, False], ids=["existing", "none"])
+# An existing bag at the target is the CLI's to judge (icrsync's own, or refused).
+@pytest.mark.parametrize(
+    ("log_format", "existing"),
+    [("mcap", True), ("mcap", False), ("ros2", False)],
+    ids=["mcap-existing", "mcap-none", "ros2-none"],
+)
 def test_a_run_stopped_before_its_first_period_writes_nothing(
     tmp_path, short, log_format, existing
 ):
@@ -627,10 +631,8 @@ def test_a_run_stopped_before_its_first_period_writes_nothing(
 
     seq, rover, _ = load_sequence(short)
     out = tmp_path / ("o.mcap" if log_format == "mcap" else "bag")
-    if existing and log_format == "mcap":
+    if existing:
         out.write_bytes(VICTIM)
-    elif existing:
-        pytest.skip("an existing bag is checked by the CLI before execute")
     request = RunRequest(seq, rover, "sm", 0, {}, out, log_format=log_format)
     result = execute(request, should_stop=lambda: True)
     assert result.periods == 0

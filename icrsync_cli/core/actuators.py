@@ -203,6 +203,18 @@ def tracking_command(
     return _clip(command, -limits.max_rate, limits.max_rate)
 
 
+def reachable_speeds(
+    profile_rate: np.ndarray, limits: SteeringLimits, T: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest ramp speeds each unit can reach in one period, rad/s.
+
+    ``[ω_n - A_max T, ω_n + A_max T] ∩ [-Ω_max, Ω_max]`` for the ramp speeds
+    ``profile_rate`` (N,), rad/s (eq. 9's ramp).
+    """
+    A, Om = limits.max_accel, limits.max_rate
+    return np.maximum(profile_rate - A * T, -Om), np.minimum(profile_rate + A * T, Om)
+
+
 def landing_command(
     delta: np.ndarray, profile_rate: np.ndarray, limits: SteeringLimits, T: float
 ) -> np.ndarray:
@@ -232,11 +244,10 @@ def landing_command(
     (N,) ndarray
         Speed commands, rad/s, each feasible for its unit (``command_infeasible``).
     """
-    A, Om = limits.max_accel, limits.max_rate
+    A = limits.max_accel
     w = np.asarray(profile_rate, float)
     d = np.asarray(delta, float)
-    lo = np.maximum(w - A * T, -Om)
-    hi = np.minimum(w + A * T, Om)
+    lo, hi = reachable_speeds(w, limits, T)
 
     def slack(r: np.ndarray) -> np.ndarray:
         end, covered = ramp_profile(w, r, A, T)
@@ -299,7 +310,7 @@ def guard_stops(
     (N,) ndarray
         Speed commands, rad/s.
     """
-    A, Om = limits.max_accel, limits.max_rate
+    A = limits.max_accel
     w = np.asarray(profile_rate, float)
     reach = np.abs(w) + A * T
     # Farther than the margin, a period at the most reachable speed and the brake
@@ -317,8 +328,9 @@ def guard_stops(
     # its stop within a period loses the speed it started that period with.
     up = np.where(w <= creep, np.maximum(up, creep), up)
     down = np.where(w >= -creep, np.minimum(down, -creep), down)
-    up = np.where(near_max & (up < np.minimum(w + A * T, Om)), up, np.inf)
-    down = np.where(near_min & (down > np.maximum(w - A * T, -Om)), down, -np.inf)
+    lo, hi = reachable_speeds(w, limits, T)
+    up = np.where(near_max & (up < hi), up, np.inf)
+    down = np.where(near_min & (down > lo), down, -np.inf)
     return np.minimum(np.maximum(command, down), up)
 
 

@@ -754,6 +754,28 @@ WHEEL_CLEARANCE = 0.05
 #: and planned angles are clipped to the range anyway (``planned_angles``).
 ON_STOP = 1e-3
 
+
+def on_stop(U: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Whether each wheel is within ``ON_STOP`` of its ±90° stop, from ``U``, ``W``.
+
+    ``|W| <= ON_STOP |U|`` (``W/U`` is the tangent of the angle's distance from ±90°),
+    and at least ``|W| <= 1e-12``. Such a wheel is on its frontier and has no side:
+    the load-time check (``straight_path_problem``) and ``to``'s planner
+    (``to_path.path_problem``) both read it so.
+
+    Parameters
+    ----------
+    U, W : ndarray
+        Axis terms (``axis_terms``), any matching shape.
+
+    Returns
+    -------
+    ndarray of bool
+        Same shape.
+    """
+    return np.abs(W) <= np.maximum(ON_STOP * np.abs(U), 1e-12)
+
+
 #: What the run-time frontier guard did (``reachable_target``), for the log.
 ROUTE_NEAREST = "nearest"
 ROUTE_OTHER_WAY = "other_way"
@@ -853,8 +875,7 @@ def straight_path_problem(
     # W_i where the wheel is off its stop. A wheel within ON_STOP of its ±90° stop
     # counts as on it (sign 0): a measured or estimated state a hair past it, on
     # either side, may leave toward the other (the range check below decides).
-    on_stop = np.abs(W) <= np.maximum(ON_STOP * np.abs(U), 1e-12)
-    sign = np.where(on_stop, 0.0, np.sign(W))
+    sign = np.where(on_stop(U, W), 0.0, np.sign(W))
     for i in range(positions.shape[0]):
         nz = sign[:, i][sign[:, i] != 0]
         if nz.size and np.any(nz != nz[0]):

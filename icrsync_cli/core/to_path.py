@@ -375,7 +375,7 @@ def path_problem(
     # stop a wheel is on it and counts as neither sign, as in the load-time check
     # (kinematics.straight_path_problem): a target a hair past a frontier is reached
     # on the stop, within ON_STOP, by every controller alike.
-    off_stop = np.abs(W) > np.maximum(kin.ON_STOP * np.abs(U), 1e-12)
+    off_stop = ~kin.on_stop(U, W)
     crossing = np.any(off_stop & (W > 0), axis=0) & np.any(off_stop & (W < 0), axis=0)
     if np.any(crossing):
         return f"the path crosses the frontier of wheel {int(np.flatnonzero(crossing)[0])}"
